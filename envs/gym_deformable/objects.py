@@ -1,0 +1,135 @@
+"""Bead chains: the rope (24 beads) and the closed rope ring (32 beads).
+
+As in (Deformable) Ravens, a deformable 1-D object is a chain of small rigid boxes joined by
+point-to-point constraints. Each constraint pins the next bead's centre to a point one rest
+length ahead of the previous bead in that bead's own frame, so bead ``i`` behaves like a short
+rod from its centre to bead ``i + 1`` and the chain bends freely at every bead. The ring is
+closed by one more constraint from the last bead to the first.
+
+Collision boxes are small (5 mm half-extent) for stable stacking; the visual spheres are
+larger (7.5 mm radius = 4 px at 3.75 mm/px) and plainly coloured so the chain is clearly
+visible in the 128 px image and rendering stays cheap and deterministic.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as p
+
+from gym_deformable.tasks import BEAD_SPACING
+
+BEAD_HALF_EXTENT: float = 0.005
+BEAD_VISUAL_RADIUS: float = 0.0075
+BEAD_MASS: float = 0.1
+BEAD_FRICTION: float = 1.0
+"""Lateral friction 1.0 (bead and table): with 0.5 the dragged chain slid and the oracle stalled
+(docs: shared/reference/anchors.md)."""
+LINEAR_DAMPING: float = 0.5
+ANGULAR_DAMPING: float = 0.5
+"""Damping removes the ringing of the stiff constraint chain so it settles within a few dozen
+240 Hz steps; it is far below what would make dragging look viscous."""
+CONSTRAINT_MAX_FORCE: float = 100.0
+ROPE_COLOR: tuple[float, float, float, float] = (0.85, 0.25, 0.10, 1.0)
+RING_COLOR: tuple[float, float, float, float] = (0.10, 0.35, 0.85, 1.0)
+
+
+class BeadChain:
+    """A chain of ``n`` beads in one pybullet client (open rope or closed ring)."""
+
+    def __init__(self, client: int, n: int, is_ring: bool, spacing: float = BEAD_SPACING) -> None:
+        self.client = client
+        self.n = n
+        self.is_ring = is_ring
+        self.spacing = spacing
+        col = p.createCollisionShape(
+            p.GEOM_BOX, halfExtents=[BEAD_HALF_EXTENT] * 3, physicsClientId=client
+        )
+        vis = p.createVisualShape(
+            p.GEOM_SPHERE,
+            radius=BEAD_VISUAL_RADIUS,
+            rgbaColor=RING_COLOR if is_ring else ROPE_COLOR,
+            physicsClientId=client,
+        )
+        self.ids: list[int] = []
+        for i in range(n):
+            bid = p.createMultiBody(
+                baseMass=BEAD_MASS,
+                baseCollisionShapeIndex=col,
+                baseVisualShapeIndex=vis,
+                basePosition=[0.4 + i * spacing, 0.0, BEAD_HALF_EXTENT],
+                physicsClientId=client,
+            )
+            p.changeDynamics(
+                bid,
+                -1,
+                lateralFriction=BEAD_FRICTION,
+                linearDamping=LINEAR_DAMPING,
+                angularDamping=ANGULAR_DAMPING,
+                physicsClientId=client,
+            )
+            self.ids.append(bid)
+        self.edges: list[tuple[int, int]] = [(i, i + 1) for i in range(n - 1)]
+        if is_ring:
+            self.edges.append((n - 1, 0))
+        self.constraints: list[int] = []
+        for a, b in self.edges:
+            cid = p.createConstraint(
+                self.ids[a],
+                -1,
+                self.ids[b],
+                -1,
+                p.JOINT_POINT2POINT,
+                [0, 0, 0],
+                parentFramePosition=[spacing, 0, 0],
+                childFramePosition=[0, 0, 0],
+                physicsClientId=client,
+            )
+            p.changeConstraint(cid, maxForce=CONSTRAINT_MAX_FORCE, physicsClientId=client)
+            self.constraints.append(cid)
+
+    def set_xy(self, xy: np.ndarray) -> None:
+        """Teleport the beads onto the table at ``(n, 2)`` xy, at rest, each turned towards its
+        successor so the constraints hold (exactly when consecutive beads are one rest length
+        apart)."""
+        xy = np.asarray(xy, dtype=np.float64)
+        nxt = np.roll(xy, -1, axis=0)
+        d = nxt - xy
+        if not self.is_ring:
+            d[-1] = xy[-1] - xy[-2]
+        yaw = np.arctan2(d[:, 1], d[:, 0])
+        for i, bid in enumerate(self.ids):
+            orn = p.getQuaternionFromEuler([0.0, 0.0, float(yaw[i])])
+            p.resetBasePositionAndOrientation(
+                bid, [float(xy[i, 0]), float(xy[i, 1]), BEAD_HALF_EXTENT], orn,
+                physicsClientId=self.client,
+            )
+            p.resetBaseVelocity(bid, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
+
+    def positions(self) -> np.ndarray:
+        """Bead centres ``(n, 3)`` in metres."""
+        return np.array(
+            [p.getBasePositionAndOrientation(b, physicsClientId=self.client)[0] for b in self.ids]
+        )
+
+    def xy(self) -> np.ndarray:
+        """Bead centres projected on the table, ``(n, 2)`` metres."""
+        return self.positions()[:, :2]
+
+    def max_speed(self) -> float:
+        """Largest bead linear speed (m/s), used to stop settling early."""
+        return max(
+            float(np.linalg.norm(p.getBaseVelocity(b, physicsClientId=self.client)[0]))
+            for b in self.ids
+        )
+
+    def constraint_errors(self) -> np.ndarray:
+        """Distance (metres) between the two ends of every constraint: how far the chain is
+        stretched beyond its rest shape."""
+        errs = []
+        for a, b in self.edges:
+            pa, oa = p.getBasePositionAndOrientation(self.ids[a], physicsClientId=self.client)
+            pb, _ = p.getBasePositionAndOrientation(self.ids[b], physicsClientId=self.client)
+            rot = np.array(p.getMatrixFromQuaternion(oa)).reshape(3, 3)
+            pivot = np.array(pa) + rot @ np.array([self.spacing, 0.0, 0.0])
+            errs.append(float(np.linalg.norm(pivot - np.array(pb))))
+        return np.array(errs)

@@ -1,0 +1,147 @@
+"""``graph-transporter``: the project's command line (generate, episodes, merge, imitation,
+reproduce, demo). Training and evaluation go through LeRobot's own ``lerobot-train`` and
+``lerobot-eval``; these commands prepare data for them and gather their results."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+DEFAULT_ROOT = Path("outputs/datasets/graph_transporter_demos")
+DEFAULT_REPO_ID = "local/graph_transporter_demos"
+
+
+def _add_generate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "generate",
+        help="generate oracle demonstrations as a LeRobotDataset",
+        description=(
+            "Run the oracle (the paper's Algorithm 1) on random rope and rope-ring tasks and save "
+            "every action as a LeRobotDataset frame. Defaults follow the paper: 500 tasks per "
+            "object, split 400/50/50. Interrupted runs resume where they stopped when the same "
+            "command is run again."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--root", type=Path, default=DEFAULT_ROOT, help="dataset folder")
+    p.add_argument("--repo-id", default=DEFAULT_REPO_ID, help="dataset repo id (user/name)")
+    p.add_argument("--tasks-per-object", type=int, default=500, help="tasks for each object")
+    p.add_argument(
+        "--objects", nargs="+", default=["rope", "ring"], choices=["rope", "ring"], help="objects"
+    )
+    p.add_argument("--seed", type=int, default=0, help="base seed: same seed, same dataset")
+    p.add_argument("--val-fraction", type=float, default=0.1, help="share of tasks held out for val")
+    p.add_argument("--test-fraction", type=float, default=0.1, help="share held out for test")
+    p.add_argument("--workers", type=int, default=1, help="parallel simulation processes")
+    p.add_argument(
+        "--task-range",
+        default=None,
+        help="START:END slice of the task plan, to shard generation across machines",
+    )
+    p.add_argument("--push-to-hub", action="store_true", help="upload the dataset when done")
+    p.add_argument("--private", action="store_true", help="with --push-to-hub: a private repo")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _cmd_generate(args: argparse.Namespace) -> int:
+    from lerobot_graph_transporter.demonstrations.generate import generate
+    from lerobot_graph_transporter.demonstrations.plan import GenerationPlan
+
+    plan = GenerationPlan(
+        tasks_per_object=args.tasks_per_object,
+        objects=tuple(args.objects),
+        seed=args.seed,
+        val_fraction=args.val_fraction,
+        test_fraction=args.test_fraction,
+    )
+    _check_repo_id(args.repo_id)
+    report = generate(
+        args.root,
+        args.repo_id,
+        plan,
+        workers=args.workers,
+        task_range=args.task_range,
+        progress=not args.no_progress,
+    )
+    if report.already_complete:
+        print(f"{args.root} is already complete; nothing to do.")
+    print(report.summary())
+    if args.push_to_hub:
+        from lerobot_graph_transporter.hub import push_dataset
+
+        url = push_dataset(args.root, args.repo_id, private=args.private)
+        print(f"pushed to {url}")
+    return 0
+
+
+def _check_repo_id(repo_id: str) -> None:
+    parts = repo_id.split("/")
+    if len(parts) != 2 or not all(parts):
+        raise ValueError(f"--repo-id must look like user/name, got {repo_id!r}")
+
+
+def _add_episodes(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "episodes",
+        help="print the episode indices of a split, for lerobot-train --dataset.episodes",
+        description=(
+            "Print the episode indices of one split (and/or object) as a JSON list, e.g. "
+            "lerobot-train ... --dataset.episodes=\"$(graph-transporter episodes --root R --split "
+            "train)\""
+        ),
+    )
+    p.add_argument("--root", type=Path, default=DEFAULT_ROOT, help="dataset folder")
+    p.add_argument("--split", choices=["train", "val", "test"], default=None)
+    p.add_argument("--object", choices=["rope", "ring"], default=None)
+
+
+def _cmd_episodes(args: argparse.Namespace) -> int:
+    import json
+
+    from lerobot_graph_transporter.demonstrations.generate import episodes_of
+
+    print(json.dumps(episodes_of(args.root, args.split, args.object), separators=(",", ":")))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="graph-transporter",
+        description=(
+            "Graph-Transporter for LeRobot. Generate demonstrations here; train with "
+            "`lerobot-train --policy.type=graph_transporter` and evaluate with "
+            "`lerobot-eval --env.type=deformable`."
+        ),
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_generate(sub)
+    _add_episodes(sub)
+    from lerobot_graph_transporter.evaluation import commands as eval_commands
+
+    eval_commands.add_parsers(sub)
+    return parser
+
+
+COMMANDS = {"generate": _cmd_generate, "episodes": _cmd_episodes}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    handler = COMMANDS.get(args.command) or args.handler
+    try:
+        return handler(args)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"graph-transporter {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(
+            f"\ngraph-transporter {args.command}: interrupted; run the same command again to resume.",
+            file=sys.stderr,
+        )
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,198 @@
+"""Configuration of the Graph-Transporter policy (registered with LeRobot as ``graph_transporter``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs import NormalizationMode, PreTrainedConfig
+from lerobot.configs.types import FeatureType
+from lerobot.optim import AdamConfig
+from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
+
+KEYPOINT_SOURCES = ("learned", "ground_truth")
+
+
+@PreTrainedConfig.register_subclass("graph_transporter")
+@dataclass
+class GraphTransporterConfig(PreTrainedConfig):
+    """Graph-Transporter (Deng et al. 2023) with the paper's "Transporter without graph" ablation.
+
+    Inputs are the current and goal top-down RGB images (and, for ``keypoint_source=
+    "ground_truth"``, the bead positions in ``observation.environment_state``). The output is one
+    pick-and-place action ``[pick_x, pick_y, place_x, place_y]`` in metres on the table.
+
+    Args:
+        image_key: Dataset / env key of the current top-down image.
+        goal_image_key: Dataset / env key of the goal image.
+        env_state_key: Key of the packed bead positions (see ``gym_deformable.state``).
+        use_graph: True is Graph-Transporter. False is the paper's ablation baseline: no
+            keypoint masks and the place kernel is the query crop alone.
+        keypoint_source: ``"learned"`` (the paper: an unsupervised Kulkarni-style detector) or
+            ``"ground_truth"`` (beads from the simulator, sub-sampled to ``num_keypoints``; an
+            upper bound for diagnosis, unavailable on a real robot).
+        num_keypoints: Graph vertices per image (the paper uses 16).
+        knn: Each vertex is joined to this many nearest vertices (the paper: 2).
+        mask_std: Standard deviation of the Gaussian masks M_t and M_g, in the [-1, 1]
+            normalised image frame (the authors' code: inverse std 10, i.e. 0.1).
+        crop_size: Side of the query crop and of the place kernel, in pixels (the paper: 64).
+        fcn_width: Channels of the first level of each of the three FCNs.
+        fcn_depth: Down-sampling levels of each FCN; the image side must divide by 2**depth.
+        kernel_channels: Output channels of the query and key FCNs (the authors: 3).
+        gcn_hidden: Width of both GCN layers (the authors: 64).
+        detector_width: Channels of the keypoint detector's convolutions.
+        keypoint_loss_weight: Weight of the detector's next-frame reconstruction loss, which is
+            trained in the same run as the policy; the policy sees detached keypoints.
+        train_detector: Set False to freeze the detector (e.g. after loading ``detector_path``).
+        detector_path: Optional ``.safetensors`` file with pretrained detector weights.
+        optimizer_lr ... scheduler_*: Adam and a cosine schedule with warm-up.
+    """
+
+    n_obs_steps: int = 1
+
+    image_key: str = "observation.images.top"
+    goal_image_key: str = "observation.images.goal"
+    env_state_key: str = "observation.environment_state"
+
+    use_graph: bool = True
+    keypoint_source: str = "learned"
+    num_keypoints: int = 16
+    knn: int = 2
+    mask_std: float = 0.1
+    crop_size: int = 64
+    fcn_width: int = 32
+    fcn_depth: int = 3
+    kernel_channels: int = 3
+    gcn_hidden: int = 64
+
+    detector_width: int = 32
+    keypoint_loss_weight: float = 1.0
+    train_detector: bool = True
+    detector_path: str | None = None
+
+    optimizer_lr: float = 3e-4
+    optimizer_weight_decay: float = 0.0
+    optimizer_grad_clip_norm: float = 10.0
+    scheduler_warmup_steps: int = 200
+    scheduler_decay_steps: int = 20_000
+    scheduler_decay_lr: float = 1e-5
+
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            # Images stay in [0, 1]; actions stay in metres (the model works in pixels and
+            # converts through gym_deformable.camera, so no statistics are needed).
+            "VISUAL": NormalizationMode.IDENTITY,
+            "STATE": NormalizationMode.IDENTITY,
+            "ENV": NormalizationMode.IDENTITY,
+            "ACTION": NormalizationMode.IDENTITY,
+        }
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.keypoint_source not in KEYPOINT_SOURCES:
+            raise ValueError(
+                f"keypoint_source must be one of {KEYPOINT_SOURCES}, got {self.keypoint_source!r}"
+            )
+        positive_ints = {
+            "num_keypoints": self.num_keypoints,
+            "crop_size": self.crop_size,
+            "fcn_width": self.fcn_width,
+            "fcn_depth": self.fcn_depth,
+            "kernel_channels": self.kernel_channels,
+            "gcn_hidden": self.gcn_hidden,
+            "detector_width": self.detector_width,
+            "knn": self.knn,
+        }
+        for name, value in positive_ints.items():
+            if not isinstance(value, int) or value <= 0:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if self.knn >= self.num_keypoints:
+            raise ValueError(
+                f"knn ({self.knn}) must be smaller than num_keypoints ({self.num_keypoints})"
+            )
+        if self.crop_size % 2:
+            raise ValueError(f"crop_size must be even (centred on the pick pixel), got {self.crop_size}")
+        if not self.mask_std > 0:
+            raise ValueError(f"mask_std must be > 0, got {self.mask_std}")
+        if self.keypoint_loss_weight < 0:
+            raise ValueError(f"keypoint_loss_weight must be >= 0, got {self.keypoint_loss_weight}")
+        if not self.optimizer_lr > 0:
+            raise ValueError(f"optimizer_lr must be > 0, got {self.optimizer_lr}")
+        if self.n_obs_steps != 1:
+            raise ValueError(f"n_obs_steps must be 1 (one current image), got {self.n_obs_steps}")
+
+    @property
+    def learns_keypoints(self) -> bool:
+        """Whether the detector is trained in this run (needs the next frame of each sample)."""
+        return (
+            self.use_graph
+            and self.keypoint_source == "learned"
+            and self.train_detector
+            and self.keypoint_loss_weight > 0
+        )
+
+    def get_optimizer_preset(self) -> AdamConfig:
+        return AdamConfig(
+            lr=self.optimizer_lr,
+            weight_decay=self.optimizer_weight_decay,
+            grad_clip_norm=self.optimizer_grad_clip_norm,
+        )
+
+    def get_scheduler_preset(self) -> CosineDecayWithWarmupSchedulerConfig:
+        return CosineDecayWithWarmupSchedulerConfig(
+            peak_lr=self.optimizer_lr,
+            decay_lr=self.scheduler_decay_lr,
+            num_warmup_steps=self.scheduler_warmup_steps,
+            num_decay_steps=self.scheduler_decay_steps,
+        )
+
+    def validate_features(self) -> None:
+        for key in (self.image_key, self.goal_image_key):
+            feature = self.input_features.get(key)
+            if feature is None or feature.type is not FeatureType.VISUAL:
+                raise ValueError(
+                    f"Graph-Transporter needs the image feature {key!r}; the inputs are "
+                    f"{sorted(self.input_features)}. Generate data with `graph-transporter "
+                    "generate` or set --policy.image_key / --policy.goal_image_key."
+                )
+        current, goal = self.input_features[self.image_key], self.input_features[self.goal_image_key]
+        if tuple(current.shape) != tuple(goal.shape):
+            raise ValueError(
+                f"current and goal images must have the same shape, got {current.shape} and {goal.shape}"
+            )
+        channels, height, width = current.shape
+        if channels != 3:
+            raise ValueError(f"expected RGB images (3 channels), got shape {current.shape}")
+        if height % (2**self.fcn_depth) or width % (2**self.fcn_depth):
+            raise ValueError(
+                f"image side {height}x{width} must be divisible by 2**fcn_depth = {2**self.fcn_depth}"
+            )
+        if self.crop_size > min(height, width):
+            raise ValueError(f"crop_size {self.crop_size} exceeds the image size {height}x{width}")
+        if self.keypoint_source == "ground_truth" and self.env_state_key not in self.input_features:
+            raise ValueError(
+                f"keypoint_source='ground_truth' needs {self.env_state_key!r} among the inputs"
+            )
+        if "action" not in self.output_features or tuple(self.output_features["action"].shape) != (4,):
+            raise ValueError(
+                "Graph-Transporter outputs one pick-and-place action of shape (4,); "
+                f"got output features {self.output_features}"
+            )
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        _, height, width = self.input_features[self.image_key].shape
+        return int(height), int(width)
+
+    @property
+    def observation_delta_indices(self) -> list[int] | None:
+        # The detector learns to reconstruct the next frame of the same episode.
+        return [0, 1] if self.learns_keypoints else None
+
+    @property
+    def action_delta_indices(self) -> None:
+        return None
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None

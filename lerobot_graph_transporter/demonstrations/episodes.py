@@ -1,0 +1,158 @@
+"""Running the oracle on one task, and the per-episode files that make generation resumable.
+
+Each finished task is written atomically (temp file + rename) as one ``.npz`` in the staging
+folder, so an interrupted run loses at most the tasks in flight, and the LeRobotDataset is
+assembled from these files only once all tasks are done (LeRobot's parquet writer keeps its file
+open until ``finalize()``; a killed process would corrupt it).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from lerobot_graph_transporter.demonstrations.plan import TaskSpec
+
+STATUS_KEPT = "kept"
+STATUS_DROPPED = "dropped"  # no draw of this slot was solvable by the oracle within budget
+
+
+@dataclass
+class EpisodeResult:
+    task: TaskSpec
+    status: str
+    n_actions: int
+    final_distance: float
+    seconds: float
+    skipped: int = 0  # draws of this slot already solved at reset
+    dropped: int = 0  # draws of this slot the oracle did not solve
+    top: np.ndarray | None = None  # (T, H, W, 3) uint8, the image before each action
+    goal: np.ndarray | None = None  # (H, W, 3) uint8
+    actions: np.ndarray | None = None  # (T, 4) float32
+    env_state: np.ndarray | None = None  # (T, D) float32
+
+    def meta(self) -> dict:
+        return {
+            "task": asdict(self.task),
+            "status": self.status,
+            "n_actions": self.n_actions,
+            "final_distance": self.final_distance,
+            "seconds": self.seconds,
+            "skipped": self.skipped,
+            "dropped": self.dropped,
+        }
+
+
+_ENV_CACHE: dict[str, object] = {}
+
+
+def _env_for(obj: str):
+    """One env per object per process: building the PyBullet world once saves start-up time;
+    ``reset(seed=...)`` rebuilds the task, so results do not depend on what ran before."""
+    if obj not in _ENV_CACHE:
+        from gym_deformable.env import DeformableEnv
+
+        _ENV_CACHE[obj] = DeformableEnv(object=obj)
+    return _ENV_CACHE[obj]
+
+
+MAX_ATTEMPTS = 8
+
+
+def run_task(task: TaskSpec, max_actions: int = 20, max_attempts: int = MAX_ATTEMPTS) -> EpisodeResult:
+    """Solve one task slot with the oracle (the paper's Algorithm 1), recording every frame.
+
+    A draw that is already solved at reset is skipped, one the oracle cannot solve within
+    ``max_actions`` is dropped, and the slot draws again (seeds derived from the slot's), so
+    every split keeps its planned size and the paper's 400/50/50 holds exactly."""
+    import time
+
+    from lerobot_graph_transporter.demonstrations.plan import task_seed
+
+    start = time.perf_counter()
+    env = _env_for(task.object)
+    skipped = dropped = 0
+    info: dict = {}
+    for attempt in range(max_attempts):
+        seed = task.seed if attempt == 0 else task_seed(task.seed, attempt)
+        obs, info = env.reset(seed=seed)
+        if info["is_success"]:
+            skipped += 1
+            continue
+        tops, actions, states = [], [], []
+        goal = obs["pixels"]["goal"].copy()
+        for _ in range(max_actions):
+            action = env.oracle_action()
+            tops.append(obs["pixels"]["top"].copy())
+            states.append(obs["environment_state"].copy())
+            actions.append(np.asarray(action, dtype=np.float32))
+            obs, _, terminated, _, info = env.step(action)
+            if info["is_success"] or terminated:
+                break
+        if not info["is_success"]:
+            dropped += 1
+            continue
+        return EpisodeResult(
+            replace(task, seed=seed),
+            STATUS_KEPT,
+            len(actions),
+            float(info["distance"]),
+            time.perf_counter() - start,
+            skipped=skipped,
+            dropped=dropped,
+            top=np.stack(tops),
+            goal=goal,
+            actions=np.stack(actions),
+            env_state=np.stack(states),
+        )
+    return EpisodeResult(
+        task, STATUS_DROPPED, 0, float(info.get("distance", np.nan)), time.perf_counter() - start,
+        skipped=skipped, dropped=dropped,
+    )
+
+
+def episode_path(staging: Path, index: int) -> Path:
+    return staging / f"task_{index:06d}.npz"
+
+
+def save_episode_file(staging: Path, result: EpisodeResult) -> Path:
+    path = episode_path(staging, result.task.index)
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    arrays: dict[str, np.ndarray] = {"meta": np.frombuffer(json.dumps(result.meta()).encode(), np.uint8)}
+    if result.status == STATUS_KEPT:
+        arrays.update(top=result.top, goal=result.goal, actions=result.actions, env_state=result.env_state)
+    with open(tmp, "wb") as f:
+        np.savez_compressed(f, **arrays)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+def load_episode_meta(path: Path) -> dict:
+    with np.load(path) as data:
+        return json.loads(data["meta"].tobytes().decode())
+
+
+def load_episode_file(path: Path) -> dict:
+    with np.load(path) as data:
+        out = {key: data[key] for key in data.files if key != "meta"}
+        out["meta"] = json.loads(data["meta"].tobytes().decode())
+    return out
+
+
+def finished_indices(staging: Path) -> set[int]:
+    """Tasks whose file is complete; half-written temp files are ignored (and cleaned)."""
+    done = set()
+    for path in staging.glob("task_*.npz.tmp*"):
+        path.unlink(missing_ok=True)
+    for path in staging.glob("task_*.npz"):
+        try:
+            done.add(int(path.stem.split("_")[1]))
+        except ValueError:
+            continue
+    return done

@@ -1,0 +1,366 @@
+"""``graph-transporter generate``: oracle demonstrations as a LeRobotDataset (v3, image features).
+
+Layout on disk, for ``--root out/ds``:
+- ``out/ds/``: the LeRobotDataset (``LeRobotDataset(repo_id, root="out/ds")``), with our
+  bookkeeping in ``meta/graph_transporter.json`` (object, split, seed of every episode) and the
+  sequence-length figure ``sequence_lengths.png`` / ``sequence_lengths.md``.
+- ``out/ds.episodes/``: one file per finished task plus ``plan.json``. This is what makes a run
+  resumable; it can be deleted once the dataset is complete.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import shutil
+import time
+from collections import Counter
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from lerobot_graph_transporter.demonstrations.episodes import (
+    STATUS_DROPPED,
+    STATUS_KEPT,
+    EpisodeResult,
+    episode_path,
+    finished_indices,
+    load_episode_file,
+    load_episode_meta,
+    run_task,
+    save_episode_file,
+)
+from lerobot_graph_transporter.demonstrations.plan import TASK_TEXT, GenerationPlan, TaskSpec, parse_range
+
+SIDECAR = "meta/graph_transporter.json"
+FPS = 2  # one frame per pick-and-place; matches the env's render_fps
+
+
+def dataset_features() -> dict:
+    from gym_deformable.camera import IMAGE_SIZE
+    from gym_deformable.state import ENV_STATE_DIM
+
+    image = {
+        "dtype": "image",
+        "shape": (IMAGE_SIZE, IMAGE_SIZE, 3),
+        "names": ["height", "width", "channels"],
+    }
+    return {
+        "observation.images.top": dict(image),
+        "observation.images.goal": dict(image),
+        "observation.environment_state": {
+            "dtype": "float32",
+            "shape": (ENV_STATE_DIM,),
+            "names": None,
+        },
+        "action": {
+            "dtype": "float32",
+            "shape": (4,),
+            "names": ["pick_x", "pick_y", "place_x", "place_y"],
+        },
+    }
+
+
+def staging_dir(root: Path) -> Path:
+    return root.with_name(root.name + ".episodes")
+
+
+@dataclass
+class GenerationReport:
+    root: Path
+    n_tasks: int
+    kept: int = 0
+    skipped: int = 0
+    dropped: int = 0
+    lost: int = 0
+    frames: int = 0
+    seconds: float = 0.0
+    lengths: dict[str, list[int]] = field(default_factory=dict)
+    already_complete: bool = False
+
+    def summary(self) -> str:
+        lines = [
+            f"dataset: {self.root}",
+            f"task slots: {self.n_tasks}  episodes kept: {self.kept}  draws skipped (solved at "
+            f"start): {self.skipped}  draws dropped (oracle failed within 20 actions): {self.dropped}"
+            + (f"  slots lost: {self.lost}" if self.lost else ""),
+            f"frames: {self.frames}",
+        ]
+        for obj, lens in self.lengths.items():
+            if lens:
+                a = np.asarray(lens)
+                lines.append(
+                    f"{obj}: {len(a)} episodes, actions mean {a.mean():.1f}, median {np.median(a):.0f}, "
+                    f"min {a.min()}, max {a.max()}, share in 4..19: {np.mean((a >= 4) & (a <= 19)):.0%}"
+                )
+        if self.seconds:
+            lines.append(f"generation time: {self.seconds:.0f} s")
+        return "\n".join(lines)
+
+
+def _check_root(root: Path, staging: Path, plan: GenerationPlan, task_range: range) -> None:
+    """Refuse, before any work, a root that holds something other than this run's dataset."""
+    plan_file = staging / "plan.json"
+    if plan_file.exists():
+        old = GenerationPlan.load(plan_file)
+        if old != plan:
+            raise ValueError(
+                f"{staging} was generated with different settings:\n  there: {old.to_json()}\n"
+                f"  asked: {plan.to_json()}\nUse another --root, or delete {root} and {staging}."
+            )
+    if root.exists() and any(root.iterdir()):
+        sidecar = root / SIDECAR
+        if not sidecar.exists():
+            raise ValueError(
+                f"--root {root} exists and is not a graph-transporter dataset; choose an empty or "
+                "new folder."
+            )
+        info = json.loads(sidecar.read_text())
+        if GenerationPlan.from_json(info["plan"]) != plan or info["task_range"] != [
+            task_range.start,
+            task_range.stop,
+        ]:
+            raise ValueError(
+                f"--root {root} holds a dataset generated with other settings ({info['plan']}, "
+                f"tasks {info['task_range']}). Use another --root or delete it."
+            )
+
+
+def _worker_init() -> None:
+    import torch  # noqa: F401  (imported by LeRobot anyway; keep each worker single-threaded)
+
+    torch.set_num_threads(1)
+
+
+def _run(args: tuple[TaskSpec, int, str]) -> tuple[int, str, int]:
+    task, max_actions, staging = args
+    result = run_task(task, max_actions)
+    save_episode_file(Path(staging), result)
+    return task.index, result.status, result.n_actions
+
+
+def _run_tasks(
+    todo: list[TaskSpec], plan: GenerationPlan, staging: Path, workers: int
+) -> Iterator[tuple[int, str, int]]:
+    jobs = [(t, plan.max_actions, str(staging)) for t in todo]
+    if workers <= 1:
+        for job in jobs:
+            yield _run(job)
+        return
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(workers, initializer=_worker_init) as pool:
+        yield from pool.imap_unordered(_run, jobs, chunksize=1)
+
+
+def generate(
+    root: Path,
+    repo_id: str,
+    plan: GenerationPlan,
+    workers: int = 1,
+    task_range: str | None = None,
+    progress: bool = True,
+) -> GenerationReport:
+    """Generate (or resume) the demonstrations and assemble the LeRobotDataset."""
+    from tqdm.auto import tqdm
+
+    if workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {workers}")
+    root = Path(root)
+    staging = staging_dir(root)
+    tasks = plan.tasks()
+    selected = parse_range(task_range, len(tasks))
+    _check_root(root, staging, plan, selected)
+    report = GenerationReport(root=root, n_tasks=len(selected))
+    if (root / SIDECAR).exists():
+        report.already_complete = True
+        _fill_report(report, json.loads((root / SIDECAR).read_text()))
+        return report
+
+    staging.mkdir(parents=True, exist_ok=True)
+    plan.save(staging / "plan.json")
+    done = finished_indices(staging)
+    todo = [tasks[i] for i in selected if i not in done]
+    start = time.perf_counter()
+    actions = 0
+    bar = tqdm(
+        total=len(selected),
+        initial=len(selected) - len(todo),
+        desc="tasks",
+        unit="task",
+        disable=not progress,
+        dynamic_ncols=True,
+    )
+    statuses: Counter[str] = Counter()
+    for _, status, n_actions in _run_tasks(todo, plan, staging, workers):
+        statuses[status] += 1
+        actions += n_actions
+        bar.update(1)
+        bar.set_postfix(
+            actions=actions,
+            act_per_s=f"{actions / max(time.perf_counter() - start, 1e-9):.1f}",
+            dropped=statuses[STATUS_DROPPED],
+        )
+    bar.close()
+    report.seconds = time.perf_counter() - start
+    _assemble(root, repo_id, plan, selected, staging, progress)
+    _fill_report(report, json.loads((root / SIDECAR).read_text()))
+    report.seconds = time.perf_counter() - start
+    write_sequence_length_figure(root, report.lengths)
+    return report
+
+
+def _fill_report(report: GenerationReport, sidecar: dict) -> None:
+    report.kept = len(sidecar["episodes"])
+    report.skipped = sidecar["skipped"]
+    report.dropped = sidecar["dropped"]
+    report.lost = sidecar.get("lost_slots", 0)
+    report.frames = sum(e["n_actions"] for e in sidecar["episodes"])
+    lengths: dict[str, list[int]] = {}
+    for e in sidecar["episodes"]:
+        lengths.setdefault(e["object"], []).append(e["n_actions"])
+    report.lengths = lengths
+
+
+def _assemble(
+    root: Path,
+    repo_id: str,
+    plan: GenerationPlan,
+    selected: Iterable[int],
+    staging: Path,
+    progress: bool,
+) -> None:
+    """Write the LeRobotDataset from the per-task files into a temp folder, then rename it."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from tqdm.auto import tqdm
+
+    partial = root.with_name(root.name + ".partial")
+    if partial.exists():
+        shutil.rmtree(partial)
+    if root.exists():  # an empty folder the user made
+        root.rmdir()
+    dataset = LeRobotDataset.create(
+        repo_id=repo_id,
+        fps=FPS,
+        features=dataset_features(),
+        root=partial,
+        robot_type="xarm6_suction",
+        use_videos=False,
+        image_writer_threads=2,
+    )
+    episodes, skipped, dropped, lost = [], 0, 0, 0
+    selected = list(selected)
+    for index in tqdm(selected, desc="writing LeRobotDataset", unit="ep", disable=not progress):
+        path = episode_path(staging, index)
+        meta = load_episode_meta(path)
+        skipped += meta["skipped"]
+        dropped += meta["dropped"]
+        if meta["status"] == STATUS_DROPPED:
+            lost += 1
+            continue
+        assert meta["status"] == STATUS_KEPT, meta
+        data = load_episode_file(path)
+        text = TASK_TEXT[meta["task"]["object"]]
+        for t in range(len(data["actions"])):
+            dataset.add_frame(
+                {
+                    "observation.images.top": data["top"][t],
+                    "observation.images.goal": data["goal"],
+                    "observation.environment_state": data["env_state"][t],
+                    "action": data["actions"][t],
+                    "task": text,
+                }
+            )
+        dataset.save_episode()
+        episodes.append(
+            {
+                "episode_index": len(episodes),
+                "task_index": meta["task"]["index"],
+                "object": meta["task"]["object"],
+                "split": meta["task"]["split"],
+                "seed": meta["task"]["seed"],
+                "n_actions": meta["n_actions"],
+                "final_distance": meta["final_distance"],
+            }
+        )
+    dataset.finalize()
+    _write_splits(partial, episodes)
+    sidecar = {
+        "plan": plan.to_json(),
+        "task_range": [selected[0], selected[-1] + 1],
+        "skipped": skipped,
+        "dropped": dropped,
+        "lost_slots": lost,
+        "episodes": episodes,
+    }
+    (partial / SIDECAR).write_text(json.dumps(sidecar, indent=1))
+    partial.rename(root)
+
+
+def _write_splits(root: Path, episodes: list[dict]) -> None:
+    """Record LeRobot's ``splits`` (``"start:end"`` episode ranges) in ``meta/info.json``.
+
+    Episodes are written train, val, test, so each split is one contiguous range."""
+    info_path = root / "meta" / "info.json"
+    info = json.loads(info_path.read_text())
+    splits = {}
+    for split in ("train", "val", "test"):
+        idx = [e["episode_index"] for e in episodes if e["split"] == split]
+        if idx:
+            assert idx == list(range(idx[0], idx[-1] + 1)), "splits must be contiguous"
+            splits[split] = f"{idx[0]}:{idx[-1] + 1}"
+    info["splits"] = splits
+    info_path.write_text(json.dumps(info, indent=4))
+
+
+def load_sidecar(root: Path) -> dict:
+    path = Path(root) / SIDECAR
+    if not path.exists():
+        raise FileNotFoundError(
+            f"{path} not found: {root} is not a dataset made by `graph-transporter generate`"
+        )
+    return json.loads(path.read_text())
+
+
+def episodes_of(root: Path, split: str | None = None, obj: str | None = None) -> list[int]:
+    """Episode indices of one split and/or object (for ``--dataset.episodes``)."""
+    return [
+        e["episode_index"]
+        for e in load_sidecar(root)["episodes"]
+        if (split is None or e["split"] == split) and (obj is None or e["object"] == obj)
+    ]
+
+
+def write_sequence_length_figure(root: Path, lengths: dict[str, list[int]]) -> Path:
+    """The paper's Fig. 5: how many actions the oracle needed, per object."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    bins = np.arange(0.5, 21.5, 1.0)
+    labels = {"rope": "rope", "ring": "rope ring"}
+    for obj, lens in lengths.items():
+        ax.hist(lens, bins=bins, alpha=0.6, label=f"{labels.get(obj, obj)} (n={len(lens)})")
+    ax.set_xlabel("sequence length (oracle actions)")
+    ax.set_ylabel("episodes")
+    ax.set_title("Distribution of sequence lengths")
+    ax.legend()
+    fig.tight_layout()
+    png = Path(root) / "sequence_lengths.png"
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+    lines = ["# Sequence lengths", "", "| object | episodes | mean | median | min | max | in 4..19 |"]
+    lines.append("|---|---|---|---|---|---|---|")
+    for obj, lens in lengths.items():
+        a = np.asarray(lens)
+        if len(a):
+            lines.append(
+                f"| {labels.get(obj, obj)} | {len(a)} | {a.mean():.1f} | {np.median(a):.0f} | "
+                f"{a.min()} | {a.max()} | {np.mean((a >= 4) & (a <= 19)):.0%} |"
+            )
+    lines += ["", "The paper: lengths mostly from 4 to 19 actions (its Fig. 5)."]
+    (Path(root) / "sequence_lengths.md").write_text("\n".join(lines) + "\n")
+    return png

@@ -1,0 +1,120 @@
+"""The task plan: which object, split and seed every task of a generation run gets.
+
+A plan is a pure function of its arguments, so a resumed or sharded run sees exactly the same
+tasks, and each task's seed depends only on (seed, task index), not on worker scheduling.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+OBJECTS = ("rope", "ring")
+SPLITS = ("train", "val", "test")
+TASK_TEXT = {
+    "rope": "rearrange the rope to match the goal image",
+    "ring": "rearrange the rope ring to match the goal image",
+}
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    index: int
+    object: str
+    split: str
+    seed: int
+
+
+@dataclass(frozen=True)
+class GenerationPlan:
+    """Everything that decides a dataset's content; stored beside it to detect mismatches."""
+
+    tasks_per_object: int = 500
+    objects: tuple[str, ...] = OBJECTS
+    seed: int = 0
+    val_fraction: float = 0.1
+    test_fraction: float = 0.1
+    max_actions: int = 20
+
+    def __post_init__(self) -> None:
+        if self.tasks_per_object < 1:
+            raise ValueError(f"--tasks-per-object must be >= 1, got {self.tasks_per_object}")
+        if not self.objects:
+            raise ValueError("--objects must name at least one of rope, ring")
+        for obj in self.objects:
+            if obj not in OBJECTS:
+                raise ValueError(f"unknown object {obj!r}; choose from {OBJECTS}")
+        if len(set(self.objects)) != len(self.objects):
+            raise ValueError(f"--objects lists an object twice: {self.objects}")
+        fractions = (self.val_fraction, self.test_fraction)
+        if any(f < 0 for f in fractions) or sum(fractions) >= 1:
+            raise ValueError("val and test fractions must be >= 0 and sum to less than 1")
+        if self.max_actions < 1:
+            raise ValueError(f"max_actions must be >= 1, got {self.max_actions}")
+
+    @property
+    def n_tasks(self) -> int:
+        return self.tasks_per_object * len(self.objects)
+
+    def split_sizes(self) -> dict[str, int]:
+        """Per-object split sizes: 400/50/50 for the paper's 500 tasks per object."""
+        n = self.tasks_per_object
+        n_val = round(self.val_fraction * n)
+        n_test = round(self.test_fraction * n)
+        if n >= 3:  # a tiny run still gets one held-out task of each kind
+            n_val = max(n_val, 1) if self.val_fraction > 0 else 0
+            n_test = max(n_test, 1) if self.test_fraction > 0 else 0
+        return {"train": n - n_val - n_test, "val": n_val, "test": n_test}
+
+    def tasks(self) -> list[TaskSpec]:
+        """Tasks ordered train, val, test; objects interleaved inside each split."""
+        sizes = self.split_sizes()
+        out: list[TaskSpec] = []
+        for split in SPLITS:
+            for k in range(sizes[split]):
+                for obj in self.objects:
+                    index = len(out)
+                    out.append(TaskSpec(index, obj, split, task_seed(self.seed, index)))
+        return out
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d["objects"] = list(self.objects)
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict) -> GenerationPlan:
+        d = dict(d)
+        d["objects"] = tuple(d["objects"])
+        return cls(**d)
+
+    def save(self, path: Path) -> None:
+        path.write_text(json.dumps(self.to_json(), indent=2))
+
+    @classmethod
+    def load(cls, path: Path) -> GenerationPlan:
+        return cls.from_json(json.loads(path.read_text()))
+
+
+def task_seed(seed: int, index: int) -> int:
+    """A 31-bit seed from an independent stream per task (not seed + index, which would
+    collide with small integer seeds such as lerobot-eval's)."""
+    return int(np.random.SeedSequence([seed, index, 0x6A7]).generate_state(1)[0] & 0x7FFFFFFF)
+
+
+def parse_range(text: str | None, n: int) -> range:
+    """``"a:b"`` -> range(a, b) over task indices, for sharding a plan across machines."""
+    if not text:
+        return range(n)
+    try:
+        start_s, end_s = text.split(":")
+        start = int(start_s) if start_s else 0
+        end = int(end_s) if end_s else n
+    except ValueError as e:
+        raise ValueError(f"--task-range must look like START:END, got {text!r}") from e
+    if not 0 <= start < end <= n:
+        raise ValueError(f"--task-range {text!r} must satisfy 0 <= START < END <= {n}")
+    return range(start, end)

@@ -1,0 +1,80 @@
+"""LeRobot ``EnvConfig`` for the PyBullet rope / ring env (``--env.type=deformable``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.envs.configs import EnvConfig
+from lerobot.envs.utils import FreezeAfterEpisodeEnd
+
+from gym_deformable.camera import IMAGE_SIZE
+from gym_deformable.state import ENV_STATE_DIM
+
+TASKS = ("Rope-v0", "RopeRing-v0")
+
+
+@EnvConfig.register_subclass("deformable")
+@dataclass
+class DeformableEnvConfig(EnvConfig):
+    """``lerobot-eval --env.type=deformable --env.task=Rope-v0`` (or ``RopeRing-v0``).
+
+    The gym id is ``gym_deformable/<task>``; LeRobot imports ``gym_deformable`` when needed.
+    ``episode_length`` is the paper's budget of 20 pick-and-place actions.
+    """
+
+    task: str | None = "Rope-v0"
+    fps: int = 2
+    episode_length: int = 20
+    render_mode: str = "rgb_array"
+    features: dict[str, PolicyFeature] = field(
+        default_factory=lambda: {
+            "action": PolicyFeature(type=FeatureType.ACTION, shape=(4,)),
+            "pixels/top": PolicyFeature(type=FeatureType.VISUAL, shape=(IMAGE_SIZE, IMAGE_SIZE, 3)),
+            "pixels/goal": PolicyFeature(type=FeatureType.VISUAL, shape=(IMAGE_SIZE, IMAGE_SIZE, 3)),
+            "environment_state": PolicyFeature(type=FeatureType.ENV, shape=(ENV_STATE_DIM,)),
+        }
+    )
+    features_map: dict[str, str] = field(
+        default_factory=lambda: {
+            "action": "action",
+            "pixels/top": "observation.images.top",
+            "pixels/goal": "observation.images.goal",
+            "environment_state": "observation.environment_state",
+        }
+    )
+
+    def __post_init__(self) -> None:
+        if self.task not in TASKS:
+            raise ValueError(f"--env.task must be one of {TASKS}, got {self.task!r}")
+        if self.episode_length < 1:
+            raise ValueError(f"--env.episode_length must be >= 1, got {self.episode_length}")
+
+    @property
+    def package_name(self) -> str:
+        return "gym_deformable"
+
+    @property
+    def gym_kwargs(self) -> dict:
+        return {"render_mode": self.render_mode, "max_episode_steps": self.episode_length}
+
+    def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:
+        """As LeRobot's default, but each sub-env freezes after its episode ends.
+
+        Without the freeze, a finished sub-env in a batch is auto-reset and keeps simulating
+        (and adding rewards) until the slowest sub-env is done; frozen, it costs nothing and the
+        sum of rewards stays minus the number of actions the episode used.
+        """
+        import gym_deformable  # noqa: F401  (registers the gym ids)
+
+        def make_one() -> gym.Env:
+            env = gym.make(self.gym_id, disable_env_checker=self.disable_env_checker, **self.gym_kwargs)
+            return FreezeAfterEpisodeEnd(env)
+
+        env_cls = gym.vector.AsyncVectorEnv if (use_async_envs and n_envs > 1) else gym.vector.SyncVectorEnv
+        extra: dict = {"context": "forkserver"} if env_cls is gym.vector.AsyncVectorEnv else {}
+        vec = env_cls(
+            [make_one for _ in range(n_envs)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP, **extra
+        )
+        return {self.type: {0: vec}}

@@ -1,0 +1,93 @@
+"""Sub-commands ``imitation``, ``reproduce`` and ``demo`` of ``graph-transporter``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+DEFAULT_OUTPUT = {"demo": Path("outputs/demo"), "paper": Path("outputs/reproduce")}
+
+
+def _cmd_imitation(args: argparse.Namespace) -> int:
+    from lerobot_graph_transporter.evaluation.imitation import evaluate_imitation
+
+    errors = evaluate_imitation(
+        args.policy_path, args.dataset_root, args.dataset_repo_id, args.split, args.batch_size, args.device
+    )
+    print(f"| object | e_pick | e_place | frames ({args.split}) |\n|---|---|---|---|")
+    for obj, e in errors.items():
+        print(f"| {obj} | {e['e_pick']:.3f} | {e['e_place']:.3f} | {e['n_frames']} |")
+    if args.output:
+        Path(args.output).write_text(json.dumps(errors, indent=2))
+    return 0
+
+
+def _reproduce(args: argparse.Namespace, preset_name: str) -> int:
+    from lerobot_graph_transporter.evaluation.reproduce import preset_with_overrides, reproduce
+
+    preset = preset_with_overrides(
+        preset_name,
+        tasks_per_object=args.tasks_per_object,
+        steps=args.steps,
+        batch_size=args.batch_size,
+        eval_episodes=args.eval_episodes,
+        workers=args.workers,
+    )
+    output_dir = args.output_dir or DEFAULT_OUTPUT[preset_name]
+    results_dir = args.results_dir or (Path("docs") if preset_name == "paper" else output_dir)
+    reproduce(output_dir, preset, preset_name, results_dir, device=args.device)
+    print(f"results written to {results_dir / 'results.md'} and {results_dir / 'results.json'}")
+    return 0
+
+
+def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--output-dir", type=Path, default=None, help="where data, checkpoints and logs go")
+    p.add_argument("--results-dir", type=Path, default=None, help="where results.md/json and figures go")
+    p.add_argument("--tasks-per-object", type=int, default=None, help="override the preset")
+    p.add_argument("--steps", type=int, default=None, help="training steps per model")
+    p.add_argument("--batch-size", type=int, default=None, help="training batch size")
+    p.add_argument("--eval-episodes", type=int, default=None, help="held-out tasks per object")
+    p.add_argument("--workers", type=int, default=None, help="simulation processes for generation")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "imitation",
+        help="imitation error (the paper's Table I) of a checkpoint on a dataset split",
+        description="e_pick and e_place per object: pixel distance to the oracle over the image diagonal.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--policy.path", dest="policy_path", required=True, help="checkpoint folder or Hub id")
+    p.add_argument("--dataset.root", dest="dataset_root", type=Path, required=True)
+    p.add_argument("--dataset.repo_id", dest="dataset_repo_id", default="local/graph_transporter_demos")
+    p.add_argument("--split", default="test", choices=["train", "val", "test"])
+    p.add_argument("--batch-size", type=int, default=16)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--output", default=None, help="also write the errors as JSON here")
+    p.set_defaults(handler=_cmd_imitation)
+
+    p = sub.add_parser(
+        "reproduce",
+        help="the paper's experiments end to end (generate, train both models, evaluate, report)",
+        description=(
+            "Generate the paper-size dataset (or reuse it), train Graph-Transporter and the no-graph "
+            "baseline with lerobot-train on the same data, steps and seed, measure imitation error on "
+            "the test split and success with lerobot-eval on held-out tasks, and write results.md, "
+            "results.json and figures. Every step resumes after an interruption."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--preset", choices=["paper", "demo"], default="paper")
+    _add_pipeline_args(p)
+    p.set_defaults(handler=lambda a: _reproduce(a, a.preset))
+
+    p = sub.add_parser(
+        "demo",
+        help="the small embedded run of the whole pipeline (the README's first command)",
+        description="reproduce --preset demo: a few dozen tasks, a short training, a few evaluation episodes.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    _add_pipeline_args(p)
+    p.set_defaults(handler=lambda a: _reproduce(a, "demo"))

@@ -1,0 +1,73 @@
+"""Imitation error of a trained policy on a dataset split (the paper's Table I)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from gym_deformable import camera
+from lerobot_graph_transporter.demonstrations.generate import load_sidecar
+from lerobot_graph_transporter.evaluation.metrics import imitation_error
+
+
+def load_policy(path: str | Path, device: str = "cpu"):
+    """A checkpoint folder (``.../pretrained_model``) or a Hub repo id, with its preprocessor."""
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_graph_transporter.modeling_graph_transporter import GraphTransporterPolicy
+
+    policy = GraphTransporterPolicy.from_pretrained(str(path))
+    policy.config.device = device
+    policy.to(device).eval()
+    preprocessor, _ = make_pre_post_processors(
+        policy.config,
+        pretrained_path=str(path),
+        preprocessor_overrides={"device_processor": {"device": device}},
+    )
+    return policy, preprocessor
+
+
+@torch.no_grad()
+def evaluate_imitation(
+    policy_path: str | Path,
+    root: str | Path,
+    repo_id: str,
+    split: str = "test",
+    batch_size: int = 16,
+    device: str = "cpu",
+    progress: bool = True,
+) -> dict[str, dict[str, float]]:
+    """``{object: {"e_pick", "e_place", "n_frames"}}`` over every frame of the split."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from tqdm.auto import tqdm
+
+    sidecar = load_sidecar(Path(root))
+    episode_object = {e["episode_index"]: e["object"] for e in sidecar["episodes"] if e["split"] == split}
+    if not episode_object:
+        raise ValueError(f"{root} has no episodes in split {split!r}")
+    policy, preprocessor = load_policy(policy_path, device)
+    dataset = LeRobotDataset(repo_id, root=root, episodes=sorted(episode_object))
+    loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
+    errors: dict[str, dict[str, list[np.ndarray]]] = {}
+    for batch in tqdm(loader, desc=f"imitation error ({split})", disable=not progress):
+        objects = [episode_object[int(i)] for i in batch["episode_index"]]
+        oracle = batch["action"].numpy()
+        inputs = preprocessor(dict(batch))
+        predicted = policy.select_action(inputs).cpu().numpy()
+        height, width = batch[policy.config.image_key].shape[-2:]
+        e_pick = imitation_error(camera.table_to_pixel(predicted[:, :2]), camera.table_to_pixel(oracle[:, :2]), height, width)
+        e_place = imitation_error(camera.table_to_pixel(predicted[:, 2:]), camera.table_to_pixel(oracle[:, 2:]), height, width)
+        for obj, ep, el in zip(objects, e_pick, e_place, strict=True):
+            errors.setdefault(obj, {"pick": [], "place": []})
+            errors[obj]["pick"].append(ep)
+            errors[obj]["place"].append(el)
+    return {
+        obj: {
+            "e_pick": float(np.mean(v["pick"])),
+            "e_place": float(np.mean(v["place"])),
+            "n_frames": len(v["pick"]),
+        }
+        for obj, v in errors.items()
+    }

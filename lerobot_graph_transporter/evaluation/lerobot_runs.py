@@ -1,0 +1,193 @@
+"""Running LeRobot's own ``lerobot-train`` and ``lerobot-eval`` as subprocesses, resumably.
+
+We drive LeRobot's tools rather than re-implementing a training loop, so what the reproduction
+measures is exactly what a user gets from the documented commands.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+_STEP_RE = re.compile(r"step:(\S+) .*?loss:([0-9.eE+-]+)")
+_METRIC_RE = re.compile(r"(\w+):([0-9.eE+-]+)")
+
+
+def lerobot_executable(name: str) -> str:
+    """The console script installed beside this interpreter (the venv's), else on PATH."""
+    candidate = Path(sys.executable).with_name(name)
+    if candidate.exists():
+        return str(candidate)
+    found = shutil.which(name)
+    if not found:
+        raise FileNotFoundError(f"{name} not found; is lerobot installed in this environment?")
+    return found
+
+
+def _run_logged(cmd: list[str], log_path: Path, echo: bool) -> None:
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ)
+    env.setdefault("HF_HUB_OFFLINE", "1")
+    env.setdefault("WANDB_MODE", "disabled")
+    with open(log_path, "a") as log:
+        log.write("$ " + " ".join(cmd) + "\n")
+        log.flush()
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            log.write(line)
+            if echo and ("step:" in line or "Error" in line or "error" in line):
+                print("   ", line.rstrip()[-160:], flush=True)
+        code = proc.wait()
+    if code != 0:
+        tail = "".join(log_path.read_text().splitlines(keepends=True)[-30:])
+        raise RuntimeError(f"{cmd[0]} failed with exit code {code}; see {log_path}\n{tail}")
+
+
+def trained_steps(train_dir: Path) -> int:
+    """Step of the newest checkpoint in a lerobot-train output folder (0 if none)."""
+    step_file = train_dir / "checkpoints" / "last" / "training_state" / "training_step.json"
+    if not step_file.exists():
+        return 0
+    return int(json.loads(step_file.read_text())["step"])
+
+
+def checkpoint_dir(train_dir: Path) -> Path:
+    return train_dir / "checkpoints" / "last" / "pretrained_model"
+
+
+def train(
+    train_dir: Path,
+    dataset_root: Path,
+    repo_id: str,
+    episodes: list[int],
+    steps: int,
+    batch_size: int,
+    seed: int,
+    policy_args: list[str],
+    device: str = "cpu",
+    log_freq: int = 50,
+    save_freq: int | None = None,
+    num_workers: int = 1,
+    echo: bool = True,
+) -> Path:
+    """Train (or resume, or skip when done) one policy with ``lerobot-train``."""
+    done = trained_steps(train_dir)
+    log = train_dir.with_name(train_dir.name + ".log")
+    if done >= steps:
+        return checkpoint_dir(train_dir)
+    if done > 0:
+        cfg = checkpoint_dir(train_dir) / "train_config.json"
+        cmd = [lerobot_executable("lerobot-train"), f"--config_path={cfg}", "--resume=true"]
+    else:
+        if train_dir.exists():  # started but never checkpointed: start over
+            shutil.rmtree(train_dir)
+        cmd = [
+            lerobot_executable("lerobot-train"),
+            "--policy.type=graph_transporter",
+            *policy_args,
+            f"--policy.device={device}",
+            "--policy.push_to_hub=false",
+            f"--dataset.repo_id={repo_id}",
+            f"--dataset.root={dataset_root}",
+            f"--dataset.episodes={json.dumps(episodes, separators=(',', ':'))}",
+            f"--output_dir={train_dir}",
+            f"--job_name={train_dir.name}",
+            f"--steps={steps}",
+            f"--batch_size={batch_size}",
+            f"--seed={seed}",
+            f"--log_freq={log_freq}",
+            f"--save_freq={save_freq or max(steps // 4, 1)}",
+            f"--num_workers={num_workers}",
+            "--wandb.enable=false",
+        ]
+    _run_logged(cmd, log, echo)
+    return checkpoint_dir(train_dir)
+
+
+def learning_curve(train_log: Path) -> list[dict[str, float]]:
+    """Every logged step of a lerobot-train log: step, loss and our extra metrics."""
+    points = []
+    if not train_log.exists():
+        return points
+    for line in train_log.read_text().splitlines():
+        m = _STEP_RE.search(line)
+        if not m:
+            continue
+        point = {"step": _parse_big_number(m.group(1))}
+        for key, value in _METRIC_RE.findall(line[m.start() :]):
+            if key in ("step", "smpl", "ep"):
+                continue
+            try:
+                point[key] = float(value)
+            except ValueError:
+                pass
+        points.append(point)
+    return points
+
+
+def _parse_big_number(text: str) -> float:
+    scale = {"K": 1e3, "M": 1e6, "B": 1e9}
+    if text and text[-1] in scale:
+        return float(text[:-1]) * scale[text[-1]]
+    return float(text)
+
+
+def evaluate(
+    eval_dir: Path,
+    checkpoint: Path,
+    task: str,
+    n_episodes: int,
+    seed: int,
+    batch_size: int = 1,
+    device: str = "cpu",
+    echo: bool = True,
+) -> dict:
+    """Success rate over ``n_episodes`` held-out tasks with ``lerobot-eval`` (skipped if done)."""
+    info_path = eval_dir / "eval_info.json"
+    if not info_path.exists():
+        if eval_dir.exists():
+            shutil.rmtree(eval_dir)
+        cmd = [
+            lerobot_executable("lerobot-eval"),
+            f"--policy.path={checkpoint}",
+            f"--policy.device={device}",
+            "--env.type=deformable",
+            f"--env.task={task}",
+            f"--eval.n_episodes={n_episodes}",
+            f"--eval.batch_size={batch_size}",
+            f"--seed={seed}",
+            f"--output_dir={eval_dir}",
+        ]
+        _run_logged(cmd, eval_dir.with_name(eval_dir.name + ".log"), echo)
+    return summarize_eval(json.loads(info_path.read_text()))
+
+
+def summarize_eval(info: dict) -> dict:
+    """Success and actions from lerobot-eval's ``eval_info.json``.
+
+    The env's reward is -1 per action, so each episode's sum of rewards is minus the number of
+    actions it used."""
+    successes, actions = [], []
+    for task_info in info.get("per_task", []):
+        metrics = task_info["metrics"]
+        successes.extend(bool(s) for s in metrics["successes"])
+        actions.extend(-float(r) for r in metrics["sum_rewards"])
+    if not successes:
+        raise ValueError("eval_info.json holds no episodes")
+    ok_actions = [a for a, s in zip(actions, successes, strict=True) if s]
+    videos = info.get("overall", {}).get("video_paths", [])
+    return {
+        "n_tasks": len(successes),
+        "successes": int(sum(successes)),
+        "success_rate": sum(successes) / len(successes),
+        "mean_actions_successful": (sum(ok_actions) / len(ok_actions)) if ok_actions else None,
+        "episode_actions": actions,
+        "episode_successes": successes,
+        "video_paths": videos,
+    }

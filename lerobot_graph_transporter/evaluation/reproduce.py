@@ -1,0 +1,172 @@
+"""``graph-transporter reproduce``: the paper's experiments end to end, resumable.
+
+Steps (each skipped when its output exists, so an interrupted run resumes):
+1. generate the demonstrations (or reuse them);
+2. train Graph-Transporter and the no-graph baseline with ``lerobot-train`` on the train split,
+   same steps, batch and seed;
+3. imitation error of both on the test split;
+4. success of both on held-out tasks with ``lerobot-eval``;
+5. ``results.md`` / ``results.json`` and figures.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+from lerobot_graph_transporter.demonstrations.generate import episodes_of, generate
+from lerobot_graph_transporter.demonstrations.plan import GenerationPlan
+from lerobot_graph_transporter.evaluation import figures, lerobot_runs
+from lerobot_graph_transporter.evaluation.imitation import evaluate_imitation
+from lerobot_graph_transporter.evaluation.results import results_markdown, write_results
+
+MODEL_ARGS = {
+    "graph_transporter": ["--policy.use_graph=true"],
+    "baseline": ["--policy.use_graph=false"],
+}
+ENV_TASKS = {"rope": "Rope-v0", "ring": "RopeRing-v0"}
+
+
+@dataclass(frozen=True)
+class Preset:
+    tasks_per_object: int
+    steps: int
+    batch_size: int
+    eval_episodes: int
+    workers: int = 2
+    seed: int = 0
+    eval_seed: int = 100_000
+
+
+PRESETS = {
+    # The README's main command: a few dozen tasks and a short training, <= 15 min on 2 cores.
+    "demo": Preset(tasks_per_object=16, steps=150, batch_size=4, eval_episodes=4),
+    # The paper's experiment: 1000 tasks, 100 held-out tasks per object.
+    "paper": Preset(tasks_per_object=500, steps=6000, batch_size=8, eval_episodes=100),
+}
+
+
+def _git_commit() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=Path(__file__).parent,
+        )
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).parent,
+        ).stdout.strip()
+        return out.stdout.strip() + ("-dirty" if dirty else "")
+    except (subprocess.CalledProcessError, FileNotFoundError):
+        return "unknown"
+
+
+def _machine() -> str:
+    import os
+
+    import torch
+
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
+    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {gpu}, torch {torch.__version__}"
+
+
+def reproduce(
+    output_dir: Path,
+    preset: Preset,
+    preset_name: str,
+    results_dir: Path,
+    device: str = "cpu",
+    models: tuple[str, ...] = ("graph_transporter", "baseline"),
+    progress: bool = True,
+) -> dict:
+    start = time.perf_counter()
+    output_dir = Path(output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    (output_dir / "preset.json").write_text(json.dumps({preset_name: asdict(preset)}, indent=2))
+    root = output_dir / "dataset"
+    repo_id = f"local/graph_transporter_{preset_name}"
+
+    print(f"[1/5] demonstrations: {preset.tasks_per_object} tasks per object -> {root}", flush=True)
+    plan = GenerationPlan(tasks_per_object=preset.tasks_per_object, seed=preset.seed)
+    report = generate(root, repo_id, plan, workers=preset.workers, progress=progress)
+    print(report.summary(), flush=True)
+    train_episodes = episodes_of(root, "train")
+
+    ours: dict = {}
+    checkpoints: dict[str, Path] = {}
+    for i, model in enumerate(models):
+        print(f"[2/5] training {model}: {preset.steps} steps, batch {preset.batch_size}", flush=True)
+        checkpoints[model] = lerobot_runs.train(
+            output_dir / "train" / model,
+            root,
+            repo_id,
+            train_episodes,
+            steps=preset.steps,
+            batch_size=preset.batch_size,
+            seed=preset.seed,
+            policy_args=MODEL_ARGS[model],
+            device=device,
+            log_freq=max(preset.steps // 30, 1),
+            echo=progress,
+        )
+    for model in models:
+        print(f"[3/5] imitation error of {model} on the test split", flush=True)
+        cache = output_dir / "imitation" / f"{model}.json"
+        if cache.exists():
+            errors = json.loads(cache.read_text())
+        else:
+            errors = evaluate_imitation(checkpoints[model], root, repo_id, "test", device=device, progress=progress)
+            cache.parent.mkdir(parents=True, exist_ok=True)
+            cache.write_text(json.dumps(errors, indent=2))
+        ours[model] = {obj: dict(v) for obj, v in errors.items()}
+    for model in models:
+        for obj, task in ENV_TASKS.items():
+            print(f"[4/5] lerobot-eval {model} on {task}: {preset.eval_episodes} held-out tasks", flush=True)
+            summary = lerobot_runs.evaluate(
+                output_dir / "eval" / model / obj,
+                checkpoints[model],
+                task,
+                preset.eval_episodes,
+                seed=preset.eval_seed,
+                device=device,
+                echo=progress,
+            )
+            ours.setdefault(model, {}).setdefault(obj, {}).update(summary)
+
+    print("[5/5] results and figures", flush=True)
+    figure_dir = results_dir / "figures"
+    figure_paths = figures.make_all(output_dir, root, repo_id, checkpoints, ours, figure_dir, device)
+    wall = time.perf_counter() - start
+    context = {
+        "command": " ".join(["graph-transporter", *sys.argv[1:]]) if sys.argv else "graph-transporter reproduce",
+        "commit": _git_commit(),
+        "machine": _machine(),
+        "preset": preset_name,
+        "steps": preset.steps,
+        "batch_size": preset.batch_size,
+        "wall_time": f"{wall / 60:.1f} min (this invocation; resumed steps not counted)",
+        "figures": [str(p.relative_to(results_dir)) for p in figure_paths],
+    }
+    write_results(ours, context, results_dir)
+    print(results_markdown(ours, context))
+    return ours
+
+
+def preset_with_overrides(name: str, **overrides: int | None) -> Preset:
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose from {sorted(PRESETS)}")
+    values = {k: v for k, v in overrides.items() if v is not None}
+    for key, value in values.items():
+        if isinstance(value, int) and value < 1 and key != "seed":
+            raise ValueError(f"--{key.replace('_', '-')} must be >= 1, got {value}")
+    return replace(PRESETS[name], **values)

@@ -1,0 +1,121 @@
+"""Writing the reproduction's results: ``results.json`` and ``results.md`` beside the paper's."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from lerobot_graph_transporter.evaluation.metrics import wilson_interval
+
+MODELS = ("graph_transporter", "baseline")
+OBJECTS = ("rope", "ring")
+MODEL_TITLES = {"graph_transporter": "Graph-Transporter", "baseline": "Transporter without graph"}
+
+# The paper's Table I and success rates (Deng et al. 2023, arXiv 2302.10445).
+PAPER = {
+    "graph_transporter": {
+        "rope": {"e_pick": 0.045, "e_place": 0.031, "success_rate": 0.73, "n_tasks": 100},
+        "ring": {"e_pick": 0.068, "e_place": 0.020, "success_rate": 0.68, "n_tasks": 100},
+    },
+    "baseline": {
+        "rope": {"e_pick": 0.051, "e_place": 0.036, "success_rate": None, "n_tasks": None},
+        "ring": {"e_pick": 0.085, "e_place": 0.038, "success_rate": None, "n_tasks": None},
+    },
+}
+
+
+def results_json(ours: dict) -> dict:
+    """Keep exactly ``{model: {object: {e_pick, e_place, success_rate, n_tasks}}}`` (+ CI)."""
+    out: dict = {}
+    for model, per_object in ours.items():
+        out[model] = {}
+        for obj, r in per_object.items():
+            entry = {
+                "e_pick": r.get("e_pick"),
+                "e_place": r.get("e_place"),
+                "success_rate": r.get("success_rate"),
+                "n_tasks": r.get("n_tasks"),
+            }
+            if r.get("n_tasks"):
+                lo, hi = wilson_interval(int(r["successes"]), int(r["n_tasks"]))
+                entry["success_ci95"] = [lo, hi]
+                entry["mean_actions_successful"] = r.get("mean_actions_successful")
+            out[model][obj] = entry
+    return out
+
+
+def _fmt(x: float | None, pct: bool = False) -> str:
+    if x is None:
+        return "n/a"
+    return f"{100 * x:.0f} %" if pct else f"{x:.3f}"
+
+
+def results_markdown(ours: dict, context: dict) -> str:
+    """The paper's numbers beside ours, with 95 % Wilson intervals, command, commit, machine."""
+    res = results_json(ours)
+    lines = [
+        "# Results: Graph-Transporter reproduction",
+        "",
+        f"Command: `{context.get('command', '?')}`  ",
+        f"Commit: `{context.get('commit', '?')}`  ",
+        f"Machine: {context.get('machine', '?')}  ",
+        f"Preset: {context.get('preset', '?')}; training steps {context.get('steps', '?')} at batch "
+        f"{context.get('batch_size', '?')}; wall time {context.get('wall_time', '?')}",
+        "",
+        "## Imitation error (the paper's Table I; lower is better, normalised by the image diagonal)",
+        "",
+        "| model | source | rope e_pick | rope e_place | ring e_pick | ring e_place |",
+        "|---|---|---|---|---|---|",
+    ]
+    for model in MODELS:
+        if model not in res:
+            continue
+        p = PAPER[model]
+        lines.append(
+            f"| {MODEL_TITLES[model]} | paper | {_fmt(p['rope']['e_pick'])} | {_fmt(p['rope']['e_place'])} | "
+            f"{_fmt(p['ring']['e_pick'])} | {_fmt(p['ring']['e_place'])} |"
+        )
+        o = res[model]
+        lines.append(
+            f"| {MODEL_TITLES[model]} | ours | {_fmt(o.get('rope', {}).get('e_pick'))} | "
+            f"{_fmt(o.get('rope', {}).get('e_place'))} | {_fmt(o.get('ring', {}).get('e_pick'))} | "
+            f"{_fmt(o.get('ring', {}).get('e_place'))} |"
+        )
+    lines += [
+        "",
+        "## Success within 20 actions on held-out tasks (`lerobot-eval`)",
+        "",
+        "| model | object | paper | ours | 95 % CI | tasks | mean actions (successful) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for model in MODELS:
+        for obj in OBJECTS:
+            o = res.get(model, {}).get(obj)
+            if not o or o.get("success_rate") is None:
+                continue
+            lo, hi = o["success_ci95"]
+            mean_actions = o.get("mean_actions_successful")
+            lines.append(
+                f"| {MODEL_TITLES[model]} | {obj} | {_fmt(PAPER[model][obj]['success_rate'], True)} | "
+                f"{_fmt(o['success_rate'], True)} | {100 * lo:.0f}-{100 * hi:.0f} % | {o['n_tasks']} | "
+                f"{mean_actions:.1f} |"
+                if mean_actions is not None
+                else f"| {MODEL_TITLES[model]} | {obj} | {_fmt(PAPER[model][obj]['success_rate'], True)} | "
+                f"{_fmt(o['success_rate'], True)} | {100 * lo:.0f}-{100 * hi:.0f} % | {o['n_tasks']} | n/a |"
+            )
+    notes = context.get("notes")
+    if notes:
+        lines += ["", "## Notes", "", notes]
+    figures = context.get("figures") or []
+    if figures:
+        lines += ["", "## Figures", ""] + [f"![{Path(f).stem}]({f})" for f in figures]
+    return "\n".join(lines) + "\n"
+
+
+def write_results(ours: dict, context: dict, results_dir: Path) -> tuple[Path, Path]:
+    results_dir.mkdir(parents=True, exist_ok=True)
+    json_path = results_dir / "results.json"
+    md_path = results_dir / "results.md"
+    json_path.write_text(json.dumps(results_json(ours), indent=2) + "\n")
+    md_path.write_text(results_markdown(ours, context))
+    return json_path, md_path

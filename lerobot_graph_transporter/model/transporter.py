@@ -1,0 +1,218 @@
+"""Graph-Transporter head: masked pick map, graph-shifted query crop correlated with a key map.
+
+Crop and correlation share one centre convention so that correlating a crop of a map with the
+map peaks at the crop centre: a crop of size ``k`` around pixel ``(r, c)`` covers rows
+``r - k // 2 .. r - k // 2 + k - 1`` (and the same for columns), for odd and even ``k`` alike.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .fcn import FCN
+from .graph import GraphEncoder
+from .keypoints import gaussian_mask
+
+__all__ = [
+    "GraphTransporterNet",
+    "argmax_rc",
+    "crop_around",
+    "cross_correlate",
+    "pixel_cross_entropy",
+]
+
+
+def _pads(size: int) -> tuple[int, int]:
+    """(before, after) zero padding so that a size-``size`` window is centred at ``size // 2``."""
+    return size // 2, size - 1 - size // 2
+
+
+def _check_rc(rc: Tensor, height: int, width: int, name: str) -> None:
+    if rc.dim() != 2 or rc.shape[1] != 2:
+        raise ValueError(f"{name} must be (B, 2) (row, col), got {tuple(rc.shape)}")
+    if rc.dtype.is_floating_point:
+        raise TypeError(f"{name} must be an integer tensor, got {rc.dtype}")
+    if ((rc[:, 0] < 0) | (rc[:, 0] >= height) | (rc[:, 1] < 0) | (rc[:, 1] >= width)).any():
+        raise ValueError(f"{name} has pixels outside the {height}x{width} image")
+
+
+def crop_around(feature: Tensor, centers_rc: Tensor, size: int) -> Tensor:
+    """(B, C, H, W), (B, 2) long pixel (row, col) -> (B, C, size, size), zero beyond the border.
+
+    Exact gather (no interpolation), differentiable with respect to ``feature``.
+    """
+    b, _, h, w = feature.shape
+    _check_rc(centers_rc, h, w, "centers_rc")
+    before, after = _pads(size)
+    padded = F.pad(feature, (before, after, before, after))
+    # In the padded map the window of centre (r, c) starts at (r, c).
+    offs = torch.arange(size, device=feature.device)
+    rows = centers_rc[:, 0:1].long() + offs  # (B, size)
+    cols = centers_rc[:, 1:2].long() + offs
+    batch = torch.arange(b, device=feature.device).view(b, 1, 1)
+    patch = padded[batch, :, rows[:, :, None], cols[:, None, :]]  # (B, size, size, C)
+    return patch.permute(0, 3, 1, 2)
+
+
+def _smooth_length(n: int) -> int:
+    """Smallest 2-3-5-smooth integer >= n (FFT sizes that factor into small primes are fast)."""
+    while True:
+        m = n
+        for p in (2, 3, 5):
+            while m % p == 0:
+                m //= p
+        if m == 1:
+            return n
+        n += 1
+
+
+def cross_correlate(key: Tensor, kernel: Tensor, method: str = "fft") -> Tensor:
+    """Per-sample cross-correlation, same size: (B, C, H, W), (B, C, k, k) -> (B, H, W).
+
+    ``out[b, p] = sum(kernel[b] * crop_around(key[b], p, k)) / k**2`` (the authors' 1/k^2
+    scaling). ``method="fft"`` (default) multiplies zero-padded spectra, which on a 2-core CPU is
+    about 100x faster than ``method="conv"`` for a 64 px kernel on a 128 px map (a grouped
+    convolution with the batch folded into the groups; kept as the direct reference). Half
+    precision inputs are correlated in float32 by the FFT path.
+    """
+    b, c, h, w = key.shape
+    kb, kc, kh, kw = kernel.shape
+    if (kb, kc) != (b, c) or kh != kw:
+        raise ValueError(f"kernel {tuple(kernel.shape)} does not match key {tuple(key.shape)}")
+    before, after = _pads(kh)
+    if method == "conv":
+        padded = F.pad(key, (before, after, before, after))
+        padded = padded.reshape(1, b * c, h + kh - 1, w + kw - 1)
+        out = F.conv2d(padded, kernel, groups=b)  # weight (B, C, k, k): one output per sample
+        return out.view(b, h, w) / (kh * kw)
+    if method != "fft":
+        raise ValueError(f"unknown method {method!r}; use 'fft' or 'conv'")
+    # Circular correlation of zero-padded signals: corr[d] = sum_x kernel[x] key[x + d]. With
+    # an FFT length >= H + k - 1 nothing aliases, and out[p] = corr[p - k // 2] (mod length).
+    fh, fw = _smooth_length(h + kh - 1), _smooth_length(w + kw - 1)
+    dtype = torch.promote_types(key.dtype, torch.float32)
+    spec = torch.fft.rfft2(key.to(dtype), s=(fh, fw)) * torch.fft.rfft2(
+        kernel.to(dtype), s=(fh, fw)
+    ).conj()
+    corr = torch.fft.irfft2(spec.sum(dim=1), s=(fh, fw))
+    rows = (torch.arange(h, device=key.device) - before) % fh
+    cols = (torch.arange(w, device=key.device) - before) % fw
+    return corr[:, rows][:, :, cols] / (kh * kw)
+
+
+def pixel_cross_entropy(logits: Tensor, target_rc: Tensor) -> Tensor:
+    """Softmax cross-entropy over all pixels of (B, H, W) logits against one target pixel each."""
+    b, h, w = logits.shape
+    _check_rc(target_rc, h, w, "target_rc")
+    index = target_rc[:, 0].long() * w + target_rc[:, 1].long()
+    return F.cross_entropy(logits.reshape(b, h * w), index)
+
+
+def argmax_rc(logits: Tensor) -> Tensor:
+    """(B, H, W) -> (B, 2) long pixel (row, col) of the maximum (first one on ties)."""
+    b, h, w = logits.shape
+    flat = logits.reshape(b, h * w).argmax(dim=1)
+    return torch.stack([flat // w, flat % w], dim=1)
+
+
+class GraphTransporterNet(nn.Module):
+    """Pick and place heat maps from the current and goal images and their keypoints.
+
+    pick  = pick_fcn([I_t, I_g]) * M_t
+    place = (key_fcn([I_t, I_g]) star K_s) * M_g,  K_s = crop(query_fcn([I_t, I_g]), pick)
+                                                        + K_g - K_t
+    With ``use_graph=False`` this is the paper's "Transporter without graph" baseline: no masks,
+    no graph offsets, keypoints ignored.
+    """
+
+    def __init__(self, num_keypoints: int = 16, crop_size: int = 64, fcn_width: int = 32,
+                 fcn_depth: int = 3, kernel_channels: int = 3, gcn_hidden: int = 64,
+                 mask_inv_std: float = 10.0, use_graph: bool = True,
+                 image_channels: int = 3) -> None:
+        super().__init__()
+        self.num_keypoints = num_keypoints
+        self.crop_size = crop_size
+        self.mask_inv_std = mask_inv_std
+        self.use_graph = use_graph
+        in_ch = 2 * image_channels
+        self.pick_fcn = FCN(in_ch, 1, fcn_width, fcn_depth)
+        self.query_fcn = FCN(in_ch, kernel_channels, fcn_width, fcn_depth)
+        self.key_fcn = FCN(in_ch, kernel_channels, fcn_width, fcn_depth)
+        if use_graph:
+            self.encoder_t = GraphEncoder(num_keypoints, gcn_hidden, kernel_channels, crop_size)
+            self.encoder_g = GraphEncoder(num_keypoints, gcn_hidden, kernel_channels, crop_size)
+        else:
+            self.encoder_t = None
+            self.encoder_g = None
+
+    # -- pieces, public so a policy or a test can use them one at a time -------------------
+    def feature_maps(self, current: Tensor, goal: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Raw (B, H, W) pick map and (B, C, H, W) query and key maps of the stacked images."""
+        if current.shape != goal.shape:
+            raise ValueError(f"current {tuple(current.shape)} and goal {tuple(goal.shape)} differ")
+        x = torch.cat([current, goal], dim=1)
+        return self.pick_fcn(x)[:, 0], self.query_fcn(x), self.key_fcn(x)
+
+    def _require(self, kp: Tensor | None, name: str) -> Tensor:
+        if kp is None:
+            raise ValueError(f"{name} is required when use_graph=True")
+        if kp.dim() != 3 or kp.shape[1:] != (self.num_keypoints, 2):
+            raise ValueError(f"{name} must be (B, {self.num_keypoints}, 2), got {tuple(kp.shape)}")
+        return kp
+
+    def mask(self, keypoints: Tensor, height: int, width: int) -> Tensor:
+        """(B, K, 2) keypoints -> (B, H, W) Gaussian mask (M_t or M_g)."""
+        return gaussian_mask(keypoints, height, width, self.mask_inv_std)
+
+    def pick_logits(self, pick_map: Tensor, kp_current: Tensor | None) -> Tensor:
+        """Mask the raw pick map with M_t (graph model) or pass it through (baseline)."""
+        if not self.use_graph:
+            return pick_map
+        kp_current = self._require(kp_current, "kp_current")
+        return pick_map * self.mask(kp_current, *pick_map.shape[-2:])
+
+    def place_kernel(self, query: Tensor, pick_rc: Tensor, kp_current: Tensor | None,
+                     kp_goal: Tensor | None) -> Tensor:
+        """K_s = crop(query, pick) + K_g - K_t (graph model) or the plain crop (baseline)."""
+        kernel = crop_around(query, pick_rc, self.crop_size)
+        if not self.use_graph:
+            return kernel
+        kp_current = self._require(kp_current, "kp_current")
+        kp_goal = self._require(kp_goal, "kp_goal")
+        return kernel + self.encoder_g(kp_goal) - self.encoder_t(kp_current)
+
+    def place_logits(self, query: Tensor, key: Tensor, pick_rc: Tensor,
+                     kp_current: Tensor | None, kp_goal: Tensor | None) -> Tensor:
+        """Correlate the key map with the place kernel, then mask with M_g (graph model)."""
+        kernel = self.place_kernel(query, pick_rc, kp_current, kp_goal)
+        logits = cross_correlate(key, kernel)
+        if self.use_graph:
+            logits = logits * self.mask(self._require(kp_goal, "kp_goal"), *logits.shape[-2:])
+        return logits
+
+    # -- whole model -------------------------------------------------------------------------
+    def forward(self, current: Tensor, goal: Tensor, kp_current: Tensor | None,
+                kp_goal: Tensor | None, pick_rc: Tensor) -> tuple[Tensor, Tensor]:
+        """(B, 3, H, W) x2, keypoints, (B, 2) long pick pixel -> (B, H, W) pick, place logits.
+
+        ``pick_rc`` is the oracle pick during training (teacher forcing); see ``predict``.
+        """
+        pick_map, query, key = self.feature_maps(current, goal)
+        pick = self.pick_logits(pick_map, kp_current)
+        place = self.place_logits(query, key, pick_rc, kp_current, kp_goal)
+        return pick, place
+
+    @torch.no_grad()
+    def predict(self, current: Tensor, goal: Tensor, kp_current: Tensor | None,
+                kp_goal: Tensor | None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """Greedy inference: argmax pick, then place given that pick (FCNs run once).
+
+        Returns (pick_rc, place_rc) as (B, 2) long (row, col) and the two (B, H, W) logit maps.
+        """
+        pick_map, query, key = self.feature_maps(current, goal)
+        pick = self.pick_logits(pick_map, kp_current)
+        pick_rc = argmax_rc(pick)
+        place = self.place_logits(query, key, pick_rc, kp_current, kp_goal)
+        return pick_rc, argmax_rc(place), pick, place

@@ -1,0 +1,251 @@
+"""Graph-Transporter as a LeRobot policy.
+
+The network (``model.transporter.GraphTransporterNet``) works in pixels; this wrapper turns the
+dataset's actions (metres on the table) into pixel labels and the predicted pixels back into
+metres, both through ``gym_deformable.camera``, the one mapping the env, dataset and policy share.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F  # noqa: N812
+from lerobot.policies.pretrained import PreTrainedPolicy
+from torch import Tensor
+
+from gym_deformable import camera
+from gym_deformable.state import unpack_environment_state
+from lerobot_graph_transporter.configuration_graph_transporter import GraphTransporterConfig
+from lerobot_graph_transporter.model.keypoints import KeypointDetector
+from lerobot_graph_transporter.model.transporter import GraphTransporterNet, pixel_cross_entropy
+
+
+def table_to_pixel_index(xy: Tensor, height: int, width: int) -> Tensor:
+    """Metres -> integer (row, col) of the pixel that contains the point, clamped to the image."""
+    rc = camera.table_to_pixel(xy.detach().cpu().double().numpy())
+    rc = torch.from_numpy(np.floor(rc)).long().to(xy.device)
+    rc[..., 0].clamp_(0, height - 1)
+    rc[..., 1].clamp_(0, width - 1)
+    return rc
+
+
+def pixel_index_to_table(rc: Tensor) -> Tensor:
+    """Integer (row, col) -> metres at the pixel centre."""
+    xy = camera.pixel_to_table(rc.detach().cpu().double().numpy() + 0.5)
+    return torch.from_numpy(xy).float().to(rc.device)
+
+
+def pixels_to_normalized(rc: Tensor, height: int, width: int) -> Tensor:
+    """Float (row, col) pixels -> (x, y) in [-1, 1] (grid_sample convention, x along columns)."""
+    x = rc[..., 1] / width * 2 - 1
+    y = rc[..., 0] / height * 2 - 1
+    return torch.stack([x, y], dim=-1)
+
+
+def ground_truth_keypoints(env_state: Tensor, num_keypoints: int, height: int, width: int) -> tuple[Tensor, Tensor]:
+    """Bead positions sub-sampled evenly along the chain to ``num_keypoints`` (current, goal)."""
+    cur_out, goal_out = [], []
+    for vec in env_state.detach().cpu().numpy():
+        current, goal, is_ring = unpack_environment_state(vec)
+        n = len(current)
+        if is_ring:
+            idx = np.floor(np.arange(num_keypoints) * n / num_keypoints).astype(int)
+        else:
+            idx = np.round(np.linspace(0, n - 1, num_keypoints)).astype(int)
+        cur_out.append(camera.table_to_pixel(current[idx]))
+        goal_out.append(camera.table_to_pixel(goal[idx]))
+    cur = torch.from_numpy(np.stack(cur_out)).float().to(env_state.device)
+    goal = torch.from_numpy(np.stack(goal_out)).float().to(env_state.device)
+    return pixels_to_normalized(cur, height, width), pixels_to_normalized(goal, height, width)
+
+
+class GraphTransporterPolicy(PreTrainedPolicy):
+    """Pick-and-place from a current and a goal image (LeRobot policy ``graph_transporter``)."""
+
+    config_class = GraphTransporterConfig
+    name = "graph_transporter"
+
+    def __init__(self, config: GraphTransporterConfig, **kwargs: Any):
+        # make_policy passes dataset_stats= and dataset_meta=; normalisation is identity here.
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        self.net = GraphTransporterNet(
+            num_keypoints=config.num_keypoints,
+            crop_size=config.crop_size,
+            fcn_width=config.fcn_width,
+            fcn_depth=config.fcn_depth,
+            kernel_channels=config.kernel_channels,
+            gcn_hidden=config.gcn_hidden,
+            mask_inv_std=1.0 / config.mask_std,
+            use_graph=config.use_graph,
+        )
+        self.detector: KeypointDetector | None = None
+        if config.use_graph and config.keypoint_source == "learned":
+            self.detector = KeypointDetector(
+                num_keypoints=config.num_keypoints,
+                in_channels=3,
+                width=config.detector_width,
+                inv_std=1.0 / config.mask_std,
+            )
+            if config.detector_path:
+                self.load_detector(config.detector_path)
+            if not config.train_detector:
+                self.detector.requires_grad_(False)
+
+    # -- LeRobot API -------------------------------------------------------------------------
+
+    def get_optim_params(self) -> list[Tensor]:
+        return [p for p in self.parameters() if p.requires_grad]
+
+    def reset(self) -> None:
+        """No state is carried between steps: every action depends on the current images."""
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
+        return self.select_action(batch).unsqueeze(1)
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
+        """Returns ``(B, 4)`` = [pick_x, pick_y, place_x, place_y] in metres on the table."""
+        current, goal, _, _ = self._images(batch)
+        kp_current, kp_goal = self._keypoints(batch, current, goal)
+        pick_rc, place_rc, _, _ = self.net.predict(current, goal, kp_current, kp_goal)
+        return torch.cat([pixel_index_to_table(pick_rc), pixel_index_to_table(place_rc)], dim=-1)
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        current, goal, next_image, next_valid = self._images(batch)
+        height, width = current.shape[-2:]
+        action = batch["action"]
+        if action.dim() == 3:  # (B, 1, 4) if someone sets action delta indices
+            action = action[:, 0]
+        pick_rc = table_to_pixel_index(action[:, :2], height, width)
+        place_rc = table_to_pixel_index(action[:, 2:], height, width)
+
+        kp_current, kp_goal = self._keypoints(batch, current, goal)
+        pick_logits, place_logits = self.net(current, goal, kp_current, kp_goal, pick_rc)
+        pick_loss = pixel_cross_entropy(pick_logits, pick_rc)
+        place_loss = pixel_cross_entropy(place_logits, place_rc)
+        loss = pick_loss + place_loss
+        info: dict[str, float] = {"pick_loss": pick_loss.item(), "place_loss": place_loss.item()}
+
+        if self.detector is not None and self.config.learns_keypoints and next_image is not None:
+            recon = self.detector.reconstruction_loss(current, next_image, next_valid)
+            loss = loss + self.config.keypoint_loss_weight * recon
+            info["keypoint_loss"] = recon.item()
+
+        with torch.no_grad():
+            info["pick_px_error"] = _argmax_error(pick_logits, pick_rc)
+            info["place_px_error"] = _argmax_error(place_logits, place_rc)
+        return loss, info
+
+    def generate_model_card(
+        self,
+        dataset_repo_id: str,
+        model_type: str,
+        license: str | None,
+        tags: list[str] | None,
+        cfg: Any = None,
+        dataset_meta: Any = None,
+    ):
+        """Our own card (used by ``push_model_to_hub``): plugin, install, eval commands, data,
+        training config and, when a ``results.json`` sits beside the run, measured metrics."""
+        from huggingface_hub import ModelCard, ModelCardData
+
+        from lerobot_graph_transporter.hub import find_metrics, model_card_text
+
+        train_summary = {}
+        if cfg is not None:
+            train_summary = {"steps": cfg.steps, "batch_size": cfg.batch_size, "seed": cfg.seed}
+        card_data = ModelCardData(
+            license=license or "apache-2.0",
+            library_name="lerobot",
+            pipeline_tag="robotics",
+            tags=sorted(set(tags or []) | {"robotics", "lerobot", model_type, "graph-transporter", "deformable"}),
+            model_name=model_type,
+            datasets=dataset_repo_id,
+        )
+        text = model_card_text(
+            self.config.repo_id,
+            self.config,
+            dataset_repo_id,
+            train_summary,
+            find_metrics(getattr(cfg, "output_dir", None)),
+        )
+        return ModelCard(f"---\n{card_data.to_yaml()}\n---\n\n{text}")
+
+    # -- helpers -----------------------------------------------------------------------------
+
+    def _images(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor | None, Tensor | None]:
+        """Current and goal images (B,3,H,W); plus the next frame when the dataset was asked
+        for two observation steps (delta indices [0, 1]) to train the keypoint detector."""
+        current = batch[self.config.image_key]
+        goal = batch[self.config.goal_image_key]
+        next_image = next_valid = None
+        if current.dim() == 5:
+            if current.shape[1] > 1:
+                next_image = current[:, 1]
+                pad = batch.get(f"{self.config.image_key}_is_pad")
+                next_valid = ~pad[:, 1] if pad is not None else None
+            current = current[:, 0]
+        if goal.dim() == 5:
+            goal = goal[:, 0]
+        return current, goal, next_image, next_valid
+
+    def _keypoints(self, batch: dict[str, Tensor], current: Tensor, goal: Tensor) -> tuple[Tensor | None, Tensor | None]:
+        if not self.config.use_graph:
+            return None, None
+        height, width = current.shape[-2:]
+        if self.config.keypoint_source == "ground_truth":
+            state = batch[self.config.env_state_key]
+            if state.dim() == 3:
+                state = state[:, 0]
+            return ground_truth_keypoints(state, self.config.num_keypoints, height, width)
+        assert self.detector is not None
+        # The policy receives detached keypoints: the detector learns from reconstruction only,
+        # so the policy loss cannot collapse the keypoints onto the oracle's labels.
+        with torch.no_grad():
+            both = self.detector.keypoints(torch.cat([current, goal], dim=0))
+        return both[: len(current)], both[len(current) :]
+
+    def keypoints(self, batch: dict[str, Tensor]) -> tuple[Tensor | None, Tensor | None]:
+        """The keypoints (x, y in [-1, 1]) the policy uses for a batch; for figures and checks."""
+        current, goal, _, _ = self._images(batch)
+        return self._keypoints(batch, current, goal)
+
+    def heatmaps(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """Pick and place probability maps and the chosen pixels, for figures."""
+        current, goal, _, _ = self._images(batch)
+        kp_current, kp_goal = self._keypoints(batch, current, goal)
+        pick_rc, place_rc, pick_logits, place_logits = self.net.predict(current, goal, kp_current, kp_goal)
+        return (
+            F.softmax(pick_logits.flatten(1), -1).view_as(pick_logits),
+            F.softmax(place_logits.flatten(1), -1).view_as(place_logits),
+            pick_rc,
+            place_rc,
+        )
+
+    def load_detector(self, path: str | Path) -> None:
+        """Load pretrained detector weights (a ``.safetensors`` file of its state dict)."""
+        from safetensors.torch import load_file
+
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"--policy.detector_path {path} does not exist")
+        assert self.detector is not None
+        missing, unexpected = self.detector.load_state_dict(load_file(str(path)), strict=False)
+        if missing or unexpected:
+            raise ValueError(
+                f"{path} does not hold KeypointDetector weights for these settings "
+                f"(missing {missing[:3]}..., unexpected {unexpected[:3]}...)"
+            )
+
+
+def _argmax_error(logits: Tensor, target_rc: Tensor) -> float:
+    width = logits.shape[-1]
+    flat = logits.flatten(1).argmax(-1)
+    pred = torch.stack([flat // width, flat % width], dim=-1)
+    return (pred - target_rc).float().norm(dim=-1).mean().item()

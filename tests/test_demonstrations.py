@@ -1,0 +1,203 @@
+"""Demonstration generation: content, bookkeeping, resume, determinism, replay, bad arguments."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+from conftest import TINY_REPO_ID
+
+from gym_deformable import camera
+from gym_deformable.state import ENV_STATE_DIM, unpack_environment_state
+from lerobot_graph_transporter.cli import main as cli_main
+from lerobot_graph_transporter.demonstrations import generate as generate_mod
+from lerobot_graph_transporter.demonstrations.generate import (
+    SIDECAR,
+    episodes_of,
+    generate,
+    load_sidecar,
+    staging_dir,
+)
+from lerobot_graph_transporter.demonstrations.plan import GenerationPlan
+
+
+def _load(root):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset(TINY_REPO_ID, root=root)
+
+
+def test_features_dtypes_and_shapes(tiny_dataset):
+    ds = _load(tiny_dataset)
+    assert ds.num_episodes == 6
+    assert ds.meta.features["observation.images.top"]["dtype"] == "image"
+    item = ds[0]
+    size = camera.IMAGE_SIZE
+    assert item["observation.images.top"].shape == (3, size, size)
+    assert item["observation.images.goal"].shape == (3, size, size)
+    assert item["observation.images.top"].dtype == torch.float32
+    assert 0.0 <= item["observation.images.top"].min() and item["observation.images.top"].max() <= 1.0
+    assert item["observation.environment_state"].shape == (ENV_STATE_DIM,)
+    assert item["action"].shape == (4,)
+    assert item["task"] in (
+        "rearrange the rope to match the goal image",
+        "rearrange the rope ring to match the goal image",
+    )
+
+
+def test_actions_inside_the_image_and_on_the_object(tiny_dataset):
+    ds = _load(tiny_dataset)
+    actions = torch.stack([ds[i]["action"] for i in range(len(ds))]).numpy()
+    rc = camera.table_to_pixel(actions.reshape(-1, 2))
+    assert np.all(rc >= 0) and np.all(rc < camera.IMAGE_SIZE)
+    # the pick is a bead of the current configuration
+    item = ds[0]
+    current, _, _ = unpack_environment_state(item["observation.environment_state"].numpy())
+    pick = item["action"].numpy()[:2]
+    assert np.min(np.linalg.norm(current - pick, axis=1)) < 0.01
+
+
+def test_goal_image_constant_within_episode(tiny_dataset):
+    ds = _load(tiny_dataset)
+    ep = ds.meta.episodes[0]
+    a, b = int(ep["dataset_from_index"]), int(ep["dataset_to_index"]) - 1
+    assert b > a
+    assert torch.equal(ds[a]["observation.images.goal"], ds[b]["observation.images.goal"])
+    assert not torch.equal(ds[a]["observation.images.top"], ds[b]["observation.images.top"])
+
+
+def test_split_bookkeeping(tiny_dataset, tiny_plan):
+    sidecar = load_sidecar(tiny_dataset)
+    assert sidecar["plan"] == tiny_plan.to_json()
+    episodes = sidecar["episodes"]
+    assert [e["episode_index"] for e in episodes] == list(range(6))
+    for obj in ("rope", "ring"):
+        assert sorted(e["split"] for e in episodes if e["object"] == obj) == ["test", "train", "val"]
+    info = json.loads((tiny_dataset / "meta" / "info.json").read_text())
+    assert info["splits"] == {"train": "0:2", "val": "2:4", "test": "4:6"}
+    assert episodes_of(tiny_dataset, "train") == [0, 1]
+    assert episodes_of(tiny_dataset, "test", "ring") == [e["episode_index"] for e in episodes
+                                                         if e["split"] == "test" and e["object"] == "ring"]
+    lengths = [e["n_actions"] for e in episodes]
+    ds = _load(tiny_dataset)
+    assert sum(lengths) == len(ds)
+    assert (tiny_dataset / "sequence_lengths.png").stat().st_size > 1000
+    assert "| rope |" in (tiny_dataset / "sequence_lengths.md").read_text()
+
+
+def test_replay_reproduces_recorded_images(tiny_dataset):
+    from gym_deformable.env import DeformableEnv
+
+    ds = _load(tiny_dataset)
+    episode = load_sidecar(tiny_dataset)["episodes"][1]
+    ep = ds.meta.episodes[episode["episode_index"]]
+    start, stop = int(ep["dataset_from_index"]), int(ep["dataset_to_index"])
+    env = DeformableEnv(object=episode["object"])
+    obs, _ = env.reset(seed=episode["seed"])
+    for i in range(start, stop):
+        recorded = (ds[i]["observation.images.top"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+        assert np.array_equal(obs["pixels"]["top"], recorded), f"frame {i - start} differs"
+        obs, _, _, _, info = env.step(ds[i]["action"].numpy())
+    assert info["is_success"]
+    env.close()
+
+
+def test_interrupted_run_resumes_to_the_same_dataset(tmp_path, monkeypatch, tiny_dataset, tiny_plan):
+    root = tmp_path / "resumed"
+    real = generate_mod.run_task
+    calls = {"n": 0}
+
+    def flaky(task, max_actions=20):
+        calls["n"] += 1
+        if calls["n"] == 4:
+            raise KeyboardInterrupt
+        return real(task, max_actions)
+
+    monkeypatch.setattr(generate_mod, "run_task", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        generate(root, TINY_REPO_ID, tiny_plan, workers=1, progress=False)
+    assert not (root / SIDECAR).exists()
+    assert len(list(staging_dir(root).glob("task_*.npz"))) == 3
+    monkeypatch.setattr(generate_mod, "run_task", real)
+    report = generate(root, TINY_REPO_ID, tiny_plan, workers=1, progress=False)
+    assert report.kept == 6
+    # same plan, same seed: same episodes as the uninterrupted 2-worker run, no duplicates
+    a, b = load_sidecar(root)["episodes"], load_sidecar(tiny_dataset)["episodes"]
+    assert [(e["task_index"], e["seed"], e["n_actions"]) for e in a] == [
+        (e["task_index"], e["seed"], e["n_actions"]) for e in b
+    ]
+    da, db = _load(root), _load(tiny_dataset)
+    assert len(da) == len(db)
+    for i in range(len(da)):
+        assert torch.equal(da[i]["action"], db[i]["action"])
+    # a second run of the finished command does nothing
+    again = generate(root, TINY_REPO_ID, tiny_plan, workers=1, progress=False)
+    assert again.already_complete
+
+
+def test_killed_generator_resumes(tmp_path):
+    root = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "lerobot_graph_transporter.cli", "generate", "--root", str(root),
+           "--repo-id", TINY_REPO_ID, "--tasks-per-object", "3", "--objects", "rope", "--seed", "5",
+           "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    staging = staging_dir(root)
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(staging.glob("task_*.npz")):
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (root / SIDECAR).exists(), "generation finished before it could be killed"
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert "episodes kept: 3" in run.stdout
+    assert len(load_sidecar(root)["episodes"]) == 3
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--tasks-per-object", "0"], "tasks-per-object"),
+        (["--objects", "cloth"], "invalid choice"),
+        (["--workers", "0"], "workers"),
+        (["--repo-id", "no-slash"], "repo-id"),
+        (["--task-range", "9:3"], "task-range"),
+    ],
+)
+def test_bad_arguments_fail_before_any_work(tmp_path, capsys, args, message):
+    root = tmp_path / "bad"
+    try:
+        code = cli_main(["generate", "--root", str(root), "--no-progress", *args])
+    except SystemExit as e:  # argparse's own errors
+        code = e.code
+    assert code == 2
+    assert message in capsys.readouterr().err
+    assert not root.exists() and not staging_dir(root).exists()
+
+
+def test_root_with_a_different_dataset_is_refused(tiny_dataset, tmp_path, capsys):
+    code = cli_main(["generate", "--root", str(tiny_dataset), "--repo-id", TINY_REPO_ID,
+                     "--tasks-per-object", "4", "--seed", "123", "--no-progress"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "other settings" in err or "different settings" in err
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "something.txt").write_text("not a dataset")
+    assert cli_main(["generate", "--root", str(foreign), "--no-progress"]) == 2
+    assert (foreign / "something.txt").exists()
+
+
+def test_plan_stored_beside_staging_is_checked(tmp_path):
+    root = tmp_path / "x"
+    staging_dir(root).mkdir(parents=True)
+    GenerationPlan(tasks_per_object=2, seed=1).save(staging_dir(root) / "plan.json")
+    with pytest.raises(ValueError, match="different settings"):
+        generate(root, TINY_REPO_ID, GenerationPlan(tasks_per_object=2, seed=2), progress=False)

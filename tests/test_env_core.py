@@ -1,0 +1,175 @@
+"""DeformableEnv behaviour: API contract, physics sanity, determinism, oracle progress."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import gym_deformable  # noqa: F401  (registers the ids)
+import gymnasium as gym
+import numpy as np
+import pytest
+from gym_deformable.camera import WORKSPACE_BOUNDS
+from gym_deformable.env import DeformableEnv
+from gym_deformable.state import unpack_environment_state
+from gym_deformable.tasks import ring_template, rope_template
+from gymnasium.utils.env_checker import check_env
+
+INFO_KEYS = {"is_success", "distance", "distance_px", "pick_succeeded", "action_clipped",
+             "n_actions"}
+
+
+@pytest.fixture(scope="module")
+def rope_env() -> Iterator[DeformableEnv]:
+    env = DeformableEnv("rope")
+    yield env
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def ring_env() -> Iterator[DeformableEnv]:
+    env = DeformableEnv("ring")
+    yield env
+    env.close()
+
+
+def test_constructor_validates_arguments() -> None:
+    for kwargs in ({"object": "cloth"}, {"obs_type": "rgb"}, {"render_mode": "human"},
+                   {"image_size": 3}):
+        with pytest.raises(ValueError):
+            DeformableEnv(**kwargs)
+
+
+def test_gym_make_registration() -> None:
+    for env_id, n in (("gym_deformable/Rope-v0", 24), ("gym_deformable/RopeRing-v0", 32)):
+        env = gym.make(env_id)
+        assert env.spec is not None and env.spec.max_episode_steps == 20
+        obs, info = env.reset(seed=0)
+        assert INFO_KEYS <= set(info)
+        assert obs["pixels"]["top"].shape == (128, 128, 3)
+        assert obs["pixels"]["goal"].dtype == np.uint8
+        assert unpack_environment_state(obs["environment_state"])[0].shape == (n, 2)
+        assert env.observation_space.contains(obs)
+        env.close()
+
+
+def test_check_env(rope_env: DeformableEnv) -> None:
+    check_env(rope_env)
+
+
+def test_bad_actions(rope_env: DeformableEnv) -> None:
+    rope_env.reset(seed=3)
+    with pytest.raises(ValueError, match="finite"):
+        rope_env.step(np.array([np.nan, 0.0, 0.4, 0.0]))
+    with pytest.raises(ValueError, match="finite"):
+        rope_env.step(np.array([0.4, 0.0, np.inf, 0.0]))
+    with pytest.raises(ValueError):
+        rope_env.step(np.zeros(3))
+    pick = rope_env.bead_positions()[5, :2]
+    _, _, _, _, info = rope_env.step(np.array([pick[0], pick[1], 2.0, -3.0]))
+    assert info["action_clipped"] and info["pick_succeeded"]
+    assert np.all(rope_env.bead_positions()[:, :2] < WORKSPACE_BOUNDS[:, 1] + 0.3)
+    ok = rope_env.oracle_action()
+    _, _, _, _, info = rope_env.step(ok)
+    assert not info["action_clipped"] and info["n_actions"] == 2
+
+
+def test_missed_pick_is_reported(rope_env: DeformableEnv) -> None:
+    line = rope_template("line") + np.array([0.40, -0.10])
+    rope_env.reset(seed=0, options={"initial_xy": line, "goal_xy": line + [0.0, 0.15]})
+    before = rope_env.bead_positions()
+    _, _, _, _, info = rope_env.step(np.array([0.6, 0.2, 0.3, 0.2], np.float32))
+    assert not info["pick_succeeded"]
+    np.testing.assert_allclose(rope_env.bead_positions(), before, atol=1e-6)
+
+
+def test_reset_with_options(ring_env: DeformableEnv) -> None:
+    goal = ring_template("square") + np.array([0.40, 0.05])
+    initial = ring_template("circle") + np.array([0.45, -0.08])
+    obs, info = ring_env.reset(seed=0, options={"initial_xy": initial, "goal_xy": goal})
+    cur, g, is_ring = unpack_environment_state(obs["environment_state"])
+    assert is_ring
+    np.testing.assert_allclose(g, goal, atol=3e-3)
+    np.testing.assert_allclose(cur, initial, atol=3e-3)
+    assert not info["is_success"] and info["distance"] > 0.05
+    assert info["distance_px"] == pytest.approx(info["distance"] / 0.001644)
+    # Goal only: initial is sampled (crumpled) around it.
+    obs, info = ring_env.reset(seed=1, options={"goal_xy": goal})
+    np.testing.assert_allclose(unpack_environment_state(obs["environment_state"])[1], goal,
+                               atol=3e-3)
+    assert info["distance"] > 0.02
+    # Solved from the start when initial == goal (reversed order counts too).
+    _, info = ring_env.reset(seed=2, options={"initial_xy": goal[::-1], "goal_xy": goal})
+    assert info["is_success"]
+    for bad in ({"goal_xy": goal[:5]}, {"goal_xy": goal + 1.0}, {"initial_xy": goal * 2.0},
+                {"goal_xy": np.full((32, 2), np.nan)}, {"typo": goal}):
+        with pytest.raises(ValueError):
+            ring_env.reset(seed=0, options=bad)
+
+
+def test_seeded_determinism(rope_env: DeformableEnv) -> None:
+    other = DeformableEnv("rope")
+    try:
+        a, _ = rope_env.reset(seed=11)
+        b, _ = other.reset(seed=11)
+        for key in ("top", "goal"):
+            assert a["pixels"][key].tobytes() == b["pixels"][key].tobytes()
+        assert a["environment_state"].tobytes() == b["environment_state"].tobytes()
+        act = rope_env.oracle_action()
+        sa = rope_env.step(act)[0]
+        sb = other.step(act)[0]
+        assert sa["pixels"]["top"].tobytes() == sb["pixels"]["top"].tobytes()
+        # Same env, same seed again (after steps): identical task.
+        c, _ = rope_env.reset(seed=11)
+        assert c["pixels"]["top"].tobytes() == a["pixels"]["top"].tobytes()
+        d, _ = rope_env.reset(seed=12)
+        assert d["pixels"]["goal"].tobytes() != a["pixels"]["goal"].tobytes()
+    finally:
+        other.close()
+
+
+@pytest.mark.parametrize("object_name", ["rope", "ring"])
+def test_random_actions_keep_physics_sane(
+    object_name: str, rope_env: DeformableEnv, ring_env: DeformableEnv
+) -> None:
+    env = rope_env if object_name == "rope" else ring_env
+    env.reset(seed=5)
+    rng = np.random.default_rng(5)
+    lo, hi = env.action_space.low, env.action_space.high
+    picks = 0
+    for i in range(15):
+        if i % 2:
+            a = rng.uniform(lo, hi)
+        else:  # half the actions grab a bead so the chain really gets dragged around
+            pos = env.bead_positions()
+            a = np.concatenate([pos[rng.integers(len(pos)), :2], rng.uniform(lo[:2], hi[:2])])
+        _, _, _, _, info = env.step(a.astype(np.float32))
+        picks += int(info["pick_succeeded"])
+        pos = env.bead_positions()
+        assert np.all(np.isfinite(pos))
+        assert pos[:, 2].min() > 0.003 and pos[:, 2].max() < 0.03  # resting on the table
+        assert np.all(np.abs(pos[:, 0] - 0.4) < 0.5) and np.all(np.abs(pos[:, 1]) < 0.5)
+        assert env.constraint_errors().max() < 0.003  # metres of stretch, rest length 14.7 mm
+    assert picks >= 7
+
+
+def test_oracle_reduces_distance(rope_env: DeformableEnv, ring_env: DeformableEnv) -> None:
+    for env in (rope_env, ring_env):
+        _, info = env.reset(seed=21)
+        dists = [info["distance"]]
+        for _ in range(4):
+            _, reward, terminated, truncated, info = env.step(env.oracle_action())
+            dists.append(info["distance"])
+            assert not truncated
+            if terminated:
+                assert reward == 1.0 and info["is_success"]
+                break
+        assert dists[-1] < 0.7 * dists[0]
+        assert info["pick_succeeded"]
+
+
+def test_render_matches_observation(rope_env: DeformableEnv) -> None:
+    obs, _ = rope_env.reset(seed=4)
+    frame = rope_env.render()
+    assert frame is not None and frame.tobytes() == obs["pixels"]["top"].tobytes()
+    # The goal image is not the current image (the task is not solved yet).
+    assert frame.tobytes() != obs["pixels"]["goal"].tobytes()

@@ -1,0 +1,98 @@
+"""Tests for the keypoint graph, its normalisation and the GCN encoders."""
+
+import math
+
+import pytest
+import torch
+
+from lerobot_graph_transporter.model.graph import (
+    GCN,
+    GraphEncoder,
+    knn_adjacency,
+    normalized_adjacency,
+)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Tiny nets gain nothing from threads, and spinning threads crawl on a shared CPU."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_knn_line():
+    n = 6
+    pts = torch.stack([torch.linspace(-0.9, 0.9, n), torch.zeros(n)], dim=-1)[None]
+    perm = torch.randperm(n, generator=torch.Generator().manual_seed(0))
+    adj = knn_adjacency(pts[:, perm], k=2)[0]
+    inv = torch.argsort(perm)
+    adj = adj[inv][:, inv]  # back to line order
+    assert torch.equal(adj, adj.T)
+    assert torch.all(adj.diagonal() == 1)
+    for i in range(1, n - 1):
+        assert adj[i, i - 1] == 1 and adj[i, i + 1] == 1
+    # ends pick their neighbour and the one after it; symmetrising adds the reverse edge
+    assert adj[0, 1] == 1 and adj[0, 2] == 1 and adj[2, 0] == 1
+    assert adj[0, 3] == 0 and adj[0, n - 1] == 0
+    assert set(adj.unique().tolist()) <= {0.0, 1.0}
+
+
+def test_knn_ring_is_cycle():
+    n = 12
+    ang = torch.arange(n) * 2 * math.pi / n
+    pts = torch.stack([0.5 * ang.cos(), 0.5 * ang.sin()], dim=-1)[None]
+    adj = knn_adjacency(pts, k=2)[0]
+    expected = torch.eye(n)
+    for i in range(n):
+        expected[i, (i + 1) % n] = expected[i, (i - 1) % n] = 1
+    assert torch.equal(adj, expected)
+
+
+def test_knn_batched_and_small():
+    pts = torch.rand(3, 2, 2)
+    adj = knn_adjacency(pts, k=2)  # k larger than the other vertices available
+    assert torch.equal(adj, torch.ones(3, 2, 2))
+
+
+def test_normalized_adjacency_regular_graph():
+    n = 8
+    ang = torch.arange(n) * 2 * math.pi / n
+    pts = torch.stack([ang.cos(), ang.sin()], dim=-1)[None]
+    a_hat = normalized_adjacency(knn_adjacency(pts, k=2))[0]
+    # degree 3 everywhere (two neighbours + self): every nonzero entry is 1/3, rows sum to 1
+    assert torch.allclose(a_hat.sum(-1), torch.ones(n))
+    assert torch.allclose(a_hat[a_hat > 0], torch.full((3 * n,), 1 / 3))
+
+
+def test_normalized_adjacency_formula():
+    a = torch.tensor([[[1.0, 1, 0], [1, 1, 1], [0, 1, 1]]])
+    d = a.sum(-1)[0]
+    expected = a[0] / torch.sqrt(d[:, None] * d[None, :])
+    assert torch.allclose(normalized_adjacency(a)[0], expected)
+
+
+def test_gcn_shape_and_range():
+    gcn = GCN(2, 64)
+    h = gcn(torch.rand(4, 16, 2) * 2 - 1)
+    assert h.shape == (4, 16, 64)
+    assert (h > 0).all() and (h < 1).all()  # sigmoid
+
+
+def test_gcn_explicit_adjacency_matches_default():
+    torch.manual_seed(0)
+    gcn = GCN(2, 8)
+    pts = torch.rand(2, 5, 2)
+    assert torch.allclose(gcn(pts), gcn(pts, knn_adjacency(pts, 2)))
+
+
+def test_graph_encoder_shape_and_grad():
+    torch.manual_seed(0)
+    enc = GraphEncoder(num_keypoints=16, hidden=64, kernel_channels=3, crop_size=20)
+    pts = torch.rand(2, 16, 2) * 2 - 1
+    out = enc(pts)
+    assert out.shape == (2, 3, 20, 20)
+    assert torch.count_nonzero(out) == 0  # zero-initialised dense layer
+    out.sum().backward()
+    assert enc.dense.weight.grad.abs().sum() > 0

@@ -1,0 +1,148 @@
+"""Task plan bookkeeping and the paper's metrics (pure functions, no simulation)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from lerobot_graph_transporter.demonstrations.plan import GenerationPlan, parse_range, task_seed
+from lerobot_graph_transporter.evaluation.lerobot_runs import learning_curve, summarize_eval
+from lerobot_graph_transporter.evaluation.metrics import imitation_error, wilson_interval
+from lerobot_graph_transporter.evaluation.results import results_json, results_markdown, write_results
+
+
+def test_paper_plan_has_the_papers_split():
+    plan = GenerationPlan()
+    assert plan.split_sizes() == {"train": 400, "val": 50, "test": 50}
+    tasks = plan.tasks()
+    assert len(tasks) == 1000
+    for obj in ("rope", "ring"):
+        counts = {s: sum(t.object == obj and t.split == s for t in tasks) for s in ("train", "val", "test")}
+        assert counts == {"train": 400, "val": 50, "test": 50}
+    # train first, then val, then test: each split is one contiguous block
+    order = [t.split for t in tasks]
+    assert order == sorted(order, key=["train", "val", "test"].index)
+    assert [t.index for t in tasks] == list(range(1000))
+    assert len({t.seed for t in tasks}) == 1000
+
+
+def test_plan_is_a_pure_function_of_its_arguments():
+    a = GenerationPlan(tasks_per_object=5, seed=3).tasks()
+    b = GenerationPlan(tasks_per_object=5, seed=3).tasks()
+    c = GenerationPlan(tasks_per_object=5, seed=4).tasks()
+    assert a == b
+    assert [t.seed for t in a] != [t.seed for t in c]
+    assert task_seed(3, 0) == a[0].seed
+
+
+def test_tiny_plan_keeps_one_held_out_task_per_split():
+    assert GenerationPlan(tasks_per_object=4).split_sizes() == {"train": 2, "val": 1, "test": 1}
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"tasks_per_object": 0},
+        {"objects": ("rope", "cloth")},
+        {"objects": ()},
+        {"val_fraction": 0.6, "test_fraction": 0.5},
+        {"objects": ("rope", "rope")},
+    ],
+)
+def test_bad_plans_are_rejected(kwargs):
+    with pytest.raises(ValueError):
+        GenerationPlan(**kwargs)
+
+
+def test_plan_json_round_trip(tmp_path):
+    plan = GenerationPlan(tasks_per_object=7, objects=("ring",), seed=9)
+    plan.save(tmp_path / "plan.json")
+    assert GenerationPlan.load(tmp_path / "plan.json") == plan
+
+
+def test_parse_range():
+    assert parse_range(None, 10) == range(10)
+    assert parse_range("2:5", 10) == range(2, 5)
+    assert parse_range(":4", 10) == range(0, 4)
+    for bad in ("5:2", "0:11", "x", "1:2:3"):
+        with pytest.raises(ValueError):
+            parse_range(bad, 10)
+
+
+def test_imitation_error_is_distance_over_diagonal():
+    e = imitation_error(np.array([[0.0, 0.0], [3.0, 4.0]]), np.array([[0.0, 0.0], [0.0, 0.0]]), 30, 40)
+    assert e[0] == 0
+    assert e[1] == pytest.approx(5 / 50)
+    with pytest.raises(ValueError):
+        imitation_error(np.zeros((2, 2)), np.zeros((3, 2)), 10, 10)
+
+
+def test_wilson_interval():
+    lo, hi = wilson_interval(73, 100)
+    assert lo < 0.73 < hi
+    assert lo == pytest.approx(0.636, abs=2e-3) and hi == pytest.approx(0.807, abs=2e-3)
+    lo, hi = wilson_interval(0, 10)
+    assert lo == 0 and 0.2 < hi < 0.35
+    lo, hi = wilson_interval(10, 10)
+    assert hi == pytest.approx(1.0) and 0.65 < lo < 0.8
+    with pytest.raises(ValueError):
+        wilson_interval(11, 10)
+
+
+def _fake_results():
+    return {
+        "graph_transporter": {
+            "rope": {"e_pick": 0.02, "e_place": 0.01, "success_rate": 0.9, "n_tasks": 10, "successes": 9,
+                     "mean_actions_successful": 7.5},
+            "ring": {"e_pick": 0.03, "e_place": 0.02, "success_rate": 0.5, "n_tasks": 10, "successes": 5,
+                     "mean_actions_successful": 12.0},
+        },
+        "baseline": {"rope": {"e_pick": 0.05, "e_place": 0.04}},
+    }
+
+
+def test_results_writer(tmp_path):
+    json_path, md_path = write_results(_fake_results(), {"command": "graph-transporter reproduce"}, tmp_path)
+    import json
+
+    data = json.loads(json_path.read_text())
+    assert set(data) == {"graph_transporter", "baseline"}
+    rope = data["graph_transporter"]["rope"]
+    assert {"e_pick", "e_place", "success_rate", "n_tasks"} <= set(rope)
+    assert rope["success_ci95"][0] < 0.9 < rope["success_ci95"][1]
+    assert data["baseline"]["rope"]["success_rate"] is None
+    md = md_path.read_text()
+    assert "| Graph-Transporter | paper | 0.045 | 0.031 | 0.068 | 0.020 |" in md
+    assert "| Graph-Transporter | ours | 0.020 | 0.010 | 0.030 | 0.020 |" in md
+    assert "90 %" in md and "73 %" in md
+    assert "graph-transporter reproduce" in results_markdown(_fake_results(), {"command": "graph-transporter reproduce"})
+    assert math.isclose(results_json(_fake_results())["graph_transporter"]["ring"]["success_rate"], 0.5)
+
+
+def test_summarize_eval_counts_actions_from_rewards():
+    info = {
+        "per_task": [
+            {"metrics": {"successes": [True, False, True], "sum_rewards": [-5.0, -20.0, -7.0]}},
+        ],
+        "overall": {"video_paths": ["a.mp4"]},
+    }
+    s = summarize_eval(info)
+    assert s["n_tasks"] == 3 and s["successes"] == 2
+    assert s["success_rate"] == pytest.approx(2 / 3)
+    assert s["mean_actions_successful"] == pytest.approx(6.0)
+    with pytest.raises(ValueError):
+        summarize_eval({"per_task": []})
+
+
+def test_learning_curve_parses_lerobot_train_logs(tmp_path):
+    log = tmp_path / "train.log"
+    log.write_text(
+        "INFO 2026 lerobot_train.py:641 step:50 smpl:400 ep:40 epch:0.50 loss:8.123 grdn:3.2 lr:1.0e-04 "
+        "updt_s:1.2 data_s:0.01 pick_loss:4.0 place_loss:4.1 pick_px_error:20.5\n"
+        "noise line\n"
+        "INFO 2026 lerobot_train.py:641 step:1K smpl:8K ep:800 epch:10 loss:1.5 grdn:1.0 lr:2.0e-04\n"
+    )
+    pts = learning_curve(log)
+    assert [p["step"] for p in pts] == [50, 1000]
+    assert pts[0]["loss"] == pytest.approx(8.123) and pts[0]["pick_px_error"] == pytest.approx(20.5)
+    assert learning_curve(tmp_path / "missing.log") == []

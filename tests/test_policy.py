@@ -1,0 +1,179 @@
+"""The LeRobot policy: registration, config validation, shapes, overfitting, save/load."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from conftest import TINY_REPO_ID
+from lerobot.configs.types import FeatureType, PolicyFeature
+
+from gym_deformable import camera
+from gym_deformable.state import ENV_STATE_DIM
+from lerobot_graph_transporter.configuration_graph_transporter import GraphTransporterConfig
+from lerobot_graph_transporter.modeling_graph_transporter import (
+    GraphTransporterPolicy,
+    pixel_index_to_table,
+    table_to_pixel_index,
+)
+
+SIZE = camera.IMAGE_SIZE
+
+
+def _features():
+    image = PolicyFeature(type=FeatureType.VISUAL, shape=(3, SIZE, SIZE))
+    return (
+        {
+            "observation.images.top": image,
+            "observation.images.goal": image,
+            "observation.environment_state": PolicyFeature(type=FeatureType.ENV, shape=(ENV_STATE_DIM,)),
+        },
+        {"action": PolicyFeature(type=FeatureType.ACTION, shape=(4,))},
+    )
+
+
+def small_config(**kwargs) -> GraphTransporterConfig:
+    inputs, outputs = _features()
+    defaults = dict(fcn_width=8, fcn_depth=3, detector_width=8, crop_size=32, device="cpu")
+    defaults.update(kwargs)
+    return GraphTransporterConfig(input_features=inputs, output_features=outputs, **defaults)
+
+
+def test_registered_through_lerobots_factories():
+    from lerobot.policies.factory import get_policy_class, make_policy_config, make_pre_post_processors
+
+    cfg = make_policy_config("graph_transporter", device="cpu")
+    assert isinstance(cfg, GraphTransporterConfig)
+    assert get_policy_class("graph_transporter") is GraphTransporterPolicy
+    inputs, outputs = _features()
+    cfg.input_features, cfg.output_features = inputs, outputs
+    pre, post = make_pre_post_processors(cfg)
+    names = [type(s).__name__ for s in pre.steps]
+    assert "RenameObservationsProcessorStep" in names and "DeviceProcessorStep" in names
+
+
+def test_plugin_is_found_by_lerobots_discovery():
+    """LeRobot imports installed distributions named lerobot_policy_*; ours must be one."""
+    import importlib.metadata
+
+    names = {d.metadata.get("Name") for d in importlib.metadata.distributions()}
+    assert "lerobot_policy_graph_transporter" in names
+    import lerobot_policy_graph_transporter  # noqa: F401
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"keypoint_source": "magic"}, "keypoint_source"),
+        ({"num_keypoints": 0}, "num_keypoints"),
+        ({"crop_size": 33}, "crop_size"),
+        ({"mask_std": 0.0}, "mask_std"),
+        ({"knn": 16}, "knn"),
+        ({"optimizer_lr": -1.0}, "optimizer_lr"),
+    ],
+)
+def test_invalid_config_values_are_rejected(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        small_config(**kwargs)
+
+
+def test_missing_goal_image_is_a_clear_error():
+    cfg = small_config()
+    del cfg.input_features["observation.images.goal"]
+    with pytest.raises(ValueError, match="observation.images.goal"):
+        cfg.validate_features()
+
+
+def test_delta_indices_follow_the_keypoint_mode():
+    assert small_config().observation_delta_indices == [0, 1]
+    assert small_config(use_graph=False).observation_delta_indices is None
+    assert small_config(keypoint_source="ground_truth").observation_delta_indices is None
+
+
+def test_pixel_table_round_trip():
+    rc = torch.tensor([[0, 0], [SIZE - 1, SIZE - 1], [10, 70]])
+    assert torch.equal(table_to_pixel_index(pixel_index_to_table(rc), SIZE, SIZE), rc)
+
+
+def _batch(n: int, two_steps: bool = False) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(0)
+    shape = (n, 2, 3, SIZE, SIZE) if two_steps else (n, 3, SIZE, SIZE)
+    lo, hi = camera.WORKSPACE_BOUNDS[:, 0], camera.WORKSPACE_BOUNDS[:, 1]
+    xy = torch.rand(n, 4, generator=g, dtype=torch.float64)
+    action = torch.stack(
+        [lo[0] + xy[:, 0] * (hi[0] - lo[0]), lo[1] + xy[:, 1] * (hi[1] - lo[1]),
+         lo[0] + xy[:, 2] * (hi[0] - lo[0]), lo[1] + xy[:, 3] * (hi[1] - lo[1])], dim=1
+    ).float()
+    batch = {
+        "observation.images.top": torch.rand(shape, generator=g),
+        "observation.images.goal": torch.rand(shape, generator=g),
+        "observation.environment_state": torch.zeros(n, ENV_STATE_DIM),
+        "action": action,
+    }
+    if two_steps:
+        batch["observation.images.top_is_pad"] = torch.tensor([[False, i == 0] for i in range(n)])
+    return batch
+
+
+@pytest.mark.parametrize("n", [1, 3])
+@pytest.mark.parametrize("use_graph", [True, False])
+def test_forward_and_select_action_shapes(n, use_graph):
+    torch.manual_seed(0)
+    policy = GraphTransporterPolicy(small_config(use_graph=use_graph))
+    loss, info = policy.forward(_batch(n, two_steps=use_graph))
+    assert loss.ndim == 0 and torch.isfinite(loss)
+    loss.backward()
+    assert ("keypoint_loss" in info) == use_graph
+    action = policy.select_action(_batch(n))
+    assert action.shape == (n, 4)
+    lo, hi = camera.WORKSPACE_BOUNDS[:, 0], camera.WORKSPACE_BOUNDS[:, 1]
+    assert torch.all(action[:, 0::2] >= lo[0]) and torch.all(action[:, 0::2] <= hi[0])
+    assert torch.all(action[:, 1::2] >= lo[1]) and torch.all(action[:, 1::2] <= hi[1])
+
+
+def test_training_is_deterministic_with_a_seed():
+    def one_step():
+        torch.manual_seed(7)
+        policy = GraphTransporterPolicy(small_config())
+        opt = torch.optim.Adam(policy.parameters(), lr=1e-3)
+        loss, _ = policy.forward(_batch(2, two_steps=True))
+        loss.backward()
+        opt.step()
+        return loss.item(), policy.select_action(_batch(2))
+
+    (l1, a1), (l2, a2) = one_step(), one_step()
+    assert l1 == l2 and torch.equal(a1, a2)
+
+
+def _real_batch(root, n):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset(TINY_REPO_ID, root=root)
+    items = [ds[i] for i in range(0, min(len(ds), 3 * n), 3)][:n]
+    return torch.utils.data.default_collate(items)
+
+
+def test_overfits_a_handful_of_frames(tiny_dataset):
+    """Ground-truth keypoints, 4 real frames: pick and place pixel errors go to ~0."""
+    torch.manual_seed(0)
+    batch = _real_batch(tiny_dataset, 4)
+    policy = GraphTransporterPolicy(small_config(keypoint_source="ground_truth", fcn_width=16))
+    opt = torch.optim.Adam(policy.parameters(), lr=3e-3)
+    for _ in range(250):
+        loss, info = policy.forward(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    _, info = policy.forward(batch)
+    assert info["pick_px_error"] <= 1.5, info
+    assert info["place_px_error"] <= 1.5, info
+
+
+def test_save_and_load_give_identical_actions(tmp_path, tiny_dataset):
+    torch.manual_seed(0)
+    policy = GraphTransporterPolicy(small_config())
+    policy.save_pretrained(tmp_path / "ckpt")
+    assert (tmp_path / "ckpt" / "model.safetensors").exists()
+    loaded = GraphTransporterPolicy.from_pretrained(tmp_path / "ckpt")
+    batch = _real_batch(tiny_dataset, 2)
+    assert torch.equal(policy.select_action(batch), loaded.select_action(batch))
+    assert loaded.config.fcn_width == 8 and loaded.config.use_graph
