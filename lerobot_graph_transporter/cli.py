@@ -27,9 +27,7 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--root", type=Path, default=DEFAULT_ROOT, help="dataset folder")
     p.add_argument("--repo-id", default=DEFAULT_REPO_ID, help="dataset repo id (user/name)")
     p.add_argument("--tasks-per-object", type=int, default=500, help="tasks for each object")
-    p.add_argument(
-        "--objects", nargs="+", default=["rope", "ring"], choices=["rope", "ring"], help="objects"
-    )
+    p.add_argument("--objects", nargs="+", default=["rope", "ring"], choices=["rope", "ring"], help="objects")
     p.add_argument("--seed", type=int, default=0, help="base seed: same seed, same dataset")
     p.add_argument("--val-fraction", type=float, default=0.1, help="share of tasks held out for val")
     p.add_argument("--test-fraction", type=float, default=0.1, help="share held out for test")
@@ -87,8 +85,8 @@ def _add_episodes(sub: argparse._SubParsersAction) -> None:
         help="print the episode indices of a split, for lerobot-train --dataset.episodes",
         description=(
             "Print the episode indices of one split (and/or object) as a JSON list, e.g. "
-            "lerobot-train ... --dataset.episodes=\"$(graph-transporter episodes --root R --split "
-            "train)\""
+            'lerobot-train ... --dataset.episodes="$(graph-transporter episodes --root R --split '
+            'train)"'
         ),
     )
     p.add_argument("--root", type=Path, default=DEFAULT_ROOT, help="dataset folder")

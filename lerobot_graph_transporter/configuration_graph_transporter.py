@@ -34,8 +34,11 @@ class GraphTransporterConfig(PreTrainedConfig):
         knn: Each vertex is joined to this many nearest vertices (the paper: 2).
         mask_std: Standard deviation of the Gaussian masks M_t and M_g, in the [-1, 1]
             normalised image frame (the authors' code: inverse std 10, i.e. 0.1).
-        crop_size: Side of the query crop and of the place kernel, in pixels (the paper: 64).
-        fcn_width: Channels of the first level of each of the three FCNs.
+        crop_size: Side of the query crop and of the place kernel, in pixels. The paper's 64 px
+            at 1.644 mm/px cover 10.5 cm; our default 32 px at 3.75 mm/px cover 12 cm, the same
+            physical context at a quarter of the kernel cost (docs/design.md).
+        fcn_width: Channels of the first level of each of the three FCNs (16 keeps a training
+            step at batch 8 under a second on 2 CPU cores; docs/benchmarks.md).
         fcn_depth: Down-sampling levels of each FCN; the image side must divide by 2**depth.
         kernel_channels: Output channels of the query and key FCNs (the authors: 3).
         gcn_hidden: Width of both GCN layers (the authors: 64).
@@ -58,8 +61,8 @@ class GraphTransporterConfig(PreTrainedConfig):
     num_keypoints: int = 16
     knn: int = 2
     mask_std: float = 0.1
-    crop_size: int = 64
-    fcn_width: int = 32
+    crop_size: int = 32
+    fcn_width: int = 16
     fcn_depth: int = 3
     kernel_channels: int = 3
     gcn_hidden: int = 64
@@ -107,9 +110,7 @@ class GraphTransporterConfig(PreTrainedConfig):
             if not isinstance(value, int) or value <= 0:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         if self.knn >= self.num_keypoints:
-            raise ValueError(
-                f"knn ({self.knn}) must be smaller than num_keypoints ({self.num_keypoints})"
-            )
+            raise ValueError(f"knn ({self.knn}) must be smaller than num_keypoints ({self.num_keypoints})")
         if self.crop_size % 2:
             raise ValueError(f"crop_size must be even (centred on the pick pixel), got {self.crop_size}")
         if not self.mask_std > 0:
@@ -155,7 +156,10 @@ class GraphTransporterConfig(PreTrainedConfig):
                     f"{sorted(self.input_features)}. Generate data with `graph-transporter "
                     "generate` or set --policy.image_key / --policy.goal_image_key."
                 )
-        current, goal = self.input_features[self.image_key], self.input_features[self.goal_image_key]
+        current, goal = (
+            self.input_features[self.image_key],
+            self.input_features[self.goal_image_key],
+        )
         if tuple(current.shape) != tuple(goal.shape):
             raise ValueError(
                 f"current and goal images must have the same shape, got {current.shape} and {goal.shape}"
@@ -170,9 +174,7 @@ class GraphTransporterConfig(PreTrainedConfig):
         if self.crop_size > min(height, width):
             raise ValueError(f"crop_size {self.crop_size} exceeds the image size {height}x{width}")
         if self.keypoint_source == "ground_truth" and self.env_state_key not in self.input_features:
-            raise ValueError(
-                f"keypoint_source='ground_truth' needs {self.env_state_key!r} among the inputs"
-            )
+            raise ValueError(f"keypoint_source='ground_truth' needs {self.env_state_key!r} among the inputs")
         if "action" not in self.output_features or tuple(self.output_features["action"].shape) != (4,):
             raise ValueError(
                 "Graph-Transporter outputs one pick-and-place action of shape (4,); "

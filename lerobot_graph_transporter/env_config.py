@@ -5,12 +5,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import gymnasium as gym
+from gym_deformable.camera import IMAGE_SIZE
+from gym_deformable.state import ENV_STATE_DIM
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.envs.utils import FreezeAfterEpisodeEnd
-
-from gym_deformable.camera import IMAGE_SIZE
-from gym_deformable.state import ENV_STATE_DIM
 
 TASKS = ("Rope-v0", "RopeRing-v0")
 
@@ -59,22 +58,27 @@ class DeformableEnvConfig(EnvConfig):
     def gym_kwargs(self) -> dict:
         return {"render_mode": self.render_mode, "max_episode_steps": self.episode_length}
 
-    def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:
+    def create_envs(
+        self, n_envs: int, use_async_envs: bool = False
+    ) -> dict[str, dict[int, gym.vector.VectorEnv]]:
         """As LeRobot's default, but each sub-env freezes after its episode ends.
 
         Without the freeze, a finished sub-env in a batch is auto-reset and keeps simulating
         (and adding rewards) until the slowest sub-env is done; frozen, it costs nothing and the
         sum of rewards stays minus the number of actions the episode used.
         """
-        import gym_deformable  # noqa: F401  (registers the gym ids)
 
         def make_one() -> gym.Env:
+            import gym_deformable  # noqa: F401  (registers the gym ids, also in worker processes)
+
             env = gym.make(self.gym_id, disable_env_checker=self.disable_env_checker, **self.gym_kwargs)
             return FreezeAfterEpisodeEnd(env)
 
         env_cls = gym.vector.AsyncVectorEnv if (use_async_envs and n_envs > 1) else gym.vector.SyncVectorEnv
         extra: dict = {"context": "forkserver"} if env_cls is gym.vector.AsyncVectorEnv else {}
         vec = env_cls(
-            [make_one for _ in range(n_envs)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP, **extra
+            [make_one for _ in range(n_envs)],
+            autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
+            **extra,
         )
         return {self.type: {0: vec}}

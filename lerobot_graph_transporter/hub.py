@@ -11,13 +11,70 @@ from pathlib import Path
 
 PAPER_URL = "https://arxiv.org/abs/2302.10445"
 CITATION = """@inproceedings{deng2023graphtransporter,
-  title={Graph-Transporter: A Graph-based Learning Method for Goal-Conditioned Deformable Object Rearranging Task},
+  title={Graph-Transporter: A Graph-based Learning Method for
+         Goal-Conditioned Deformable Object Rearranging Task},
   author={Deng, Yuhong and Xia, Chongkun and Wang, Xueqian and Chen, Lipeng},
   year={2023},
   eprint={2302.10445},
   archivePrefix={arXiv}
 }"""
 INSTALL = "pip install lerobot_policy_graph_transporter"
+
+
+CHECKPOINT_HINT = (
+    "pass a folder holding config.json and model.safetensors (lerobot-train writes them to "
+    "<output_dir>/checkpoints/last/pretrained_model) or a Hub repo id user/name"
+)
+
+
+def _looks_local(path: str) -> bool:
+    return Path(path).exists() or path.startswith((".", "/", "~")) or path.count("/") != 1
+
+
+def check_local_checkpoint(path: str | Path, needs_config: bool = True) -> None:
+    """Clear errors for a local checkpoint that is missing, incomplete or from other settings.
+
+    Hub repo ids pass through untouched (huggingface_hub reports those)."""
+    text = str(path)
+    if not _looks_local(text):
+        return
+    folder = Path(text).expanduser()
+    if not folder.is_dir():
+        raise FileNotFoundError(f"no checkpoint at {folder}: {CHECKPOINT_HINT}")
+    missing = [n for n in ("config.json", "model.safetensors") if not (folder / n).is_file()]
+    if not needs_config and "config.json" in missing:
+        missing.remove("config.json")
+    if missing:
+        raise FileNotFoundError(f"checkpoint {folder} lacks {', '.join(missing)}: {CHECKPOINT_HINT}")
+    if needs_config:
+        check_config_fields(json.loads((folder / "config.json").read_text()), folder / "config.json")
+
+
+def check_config_fields(config: dict, where: Path | str) -> None:
+    """Unknown fields and invalid values, named, before draccus's terser messages."""
+    import dataclasses
+
+    from lerobot_graph_transporter.configuration_graph_transporter import GraphTransporterConfig
+
+    if config.get("type") not in (None, "graph_transporter"):
+        raise ValueError(f"{where} is a {config.get('type')!r} policy, not graph_transporter")
+    known = {f.name for f in dataclasses.fields(GraphTransporterConfig)} | {"type"}
+    unknown = sorted(set(config) - known)
+    if unknown:
+        raise ValueError(
+            f"{where} has fields this version of lerobot_policy_graph_transporter does not know: "
+            f"{unknown}. It was written by another version: install that version, or remove the "
+            "fields if you know they are unused."
+        )
+    simple = {
+        k: v
+        for k, v in config.items()
+        if k in known and k != "type" and isinstance(v, (int, float, str, bool)) and not k.startswith("_")
+    }
+    try:
+        GraphTransporterConfig(**simple)
+    except (ValueError, TypeError) as e:
+        raise ValueError(f"{where}: {e}") from e
 
 
 def find_metrics(start: Path | None) -> dict | None:
@@ -58,7 +115,8 @@ def model_card_text(
         "```bash",
         INSTALL,
         f"lerobot-eval --policy.path={repo} --env.type=deformable --env.task=Rope-v0 --eval.n_episodes=100",
-        f"lerobot-eval --policy.path={repo} --env.type=deformable --env.task=RopeRing-v0 --eval.n_episodes=100",
+        f"lerobot-eval --policy.path={repo} --env.type=deformable --env.task=RopeRing-v0 "
+        "--eval.n_episodes=100",
         "```",
         "",
         "The plugin registers the policy and the `deformable` PyBullet env with LeRobot on install; no "
@@ -96,8 +154,11 @@ def model_card_text(
                 f"| {obj} | {_num(r.get('e_pick'))} | {_num(r.get('e_place'))} | "
                 f"{'n/a' if rate is None else f'{100 * rate:.0f} %'} | {r.get('n_tasks') or 'n/a'} |"
             )
-        lines += ["", "Measured with `graph-transporter reproduce` (imitation error on the test split, "
-                  "success with `lerobot-eval` on held-out tasks)."]
+        lines += [
+            "",
+            "Measured with `graph-transporter reproduce` (imitation error on the test split, "
+            "success with `lerobot-eval` on held-out tasks).",
+        ]
     else:
         lines += [
             "Not measured for this checkpoint yet. Measure with `graph-transporter imitation "
@@ -121,7 +182,8 @@ def dataset_card_kwargs(root: Path) -> dict:
         counts.setdefault(e["object"], {}).setdefault(e["split"], 0)
         counts[e["object"]][e["split"]] += 1
     rows = "\n".join(
-        f"| {obj} | {c.get('train', 0)} | {c.get('val', 0)} | {c.get('test', 0)} |" for obj, c in counts.items()
+        f"| {obj} | {c.get('train', 0)} | {c.get('val', 0)} | {c.get('test', 0)} |"
+        for obj, c in counts.items()
     )
     plan = sidecar["plan"]
     description = f"""Oracle demonstrations for goal-conditioned rearrangement of a rope (24 beads) and a rope
@@ -139,8 +201,8 @@ Features: `observation.images.top` (current top-down RGB), `observation.images.g
 
 Episodes of each split are contiguous (`splits` in `meta/info.json`); the object and split of every
 episode are in `meta/graph_transporter.json`. Made with `graph-transporter generate
---tasks-per-object {plan['tasks_per_object']} --seed {plan['seed']}` ({sidecar['skipped']} tasks
-skipped as already solved, {sidecar['dropped']} dropped as unsolved by the oracle).
+--tasks-per-object {plan["tasks_per_object"]} --seed {plan["seed"]}` ({sidecar["skipped"]} tasks
+skipped as already solved, {sidecar["dropped"]} dropped as unsolved by the oracle).
 Install the env with `{INSTALL}`; evaluate a policy with `lerobot-eval --env.type=deformable`."""
     return {"dataset_description": description, "paper": PAPER_URL, "citation_bibtex": CITATION}
 

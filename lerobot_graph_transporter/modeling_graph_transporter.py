@@ -13,11 +13,11 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812
+from gym_deformable import camera
+from gym_deformable.state import unpack_environment_state
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor
 
-from gym_deformable import camera
-from gym_deformable.state import unpack_environment_state
 from lerobot_graph_transporter.configuration_graph_transporter import GraphTransporterConfig
 from lerobot_graph_transporter.model.keypoints import KeypointDetector
 from lerobot_graph_transporter.model.transporter import GraphTransporterNet, pixel_cross_entropy
@@ -25,16 +25,16 @@ from lerobot_graph_transporter.model.transporter import GraphTransporterNet, pix
 
 def table_to_pixel_index(xy: Tensor, height: int, width: int) -> Tensor:
     """Metres -> integer (row, col) of the pixel that contains the point, clamped to the image."""
-    rc = camera.table_to_pixel(xy.detach().cpu().double().numpy())
+    rc = camera.table_to_pixel(xy.detach().cpu().double().numpy(), image_size=height)
     rc = torch.from_numpy(np.floor(rc)).long().to(xy.device)
     rc[..., 0].clamp_(0, height - 1)
     rc[..., 1].clamp_(0, width - 1)
     return rc
 
 
-def pixel_index_to_table(rc: Tensor) -> Tensor:
+def pixel_index_to_table(rc: Tensor, image_size: int = camera.IMAGE_SIZE) -> Tensor:
     """Integer (row, col) -> metres at the pixel centre."""
-    xy = camera.pixel_to_table(rc.detach().cpu().double().numpy() + 0.5)
+    xy = camera.pixel_to_table(rc.detach().cpu().double().numpy() + 0.5, image_size=image_size)
     return torch.from_numpy(xy).float().to(rc.device)
 
 
@@ -45,7 +45,9 @@ def pixels_to_normalized(rc: Tensor, height: int, width: int) -> Tensor:
     return torch.stack([x, y], dim=-1)
 
 
-def ground_truth_keypoints(env_state: Tensor, num_keypoints: int, height: int, width: int) -> tuple[Tensor, Tensor]:
+def ground_truth_keypoints(
+    env_state: Tensor, num_keypoints: int, height: int, width: int
+) -> tuple[Tensor, Tensor]:
     """Bead positions sub-sampled evenly along the chain to ``num_keypoints`` (current, goal)."""
     cur_out, goal_out = [], []
     for vec in env_state.detach().cpu().numpy():
@@ -55,8 +57,8 @@ def ground_truth_keypoints(env_state: Tensor, num_keypoints: int, height: int, w
             idx = np.floor(np.arange(num_keypoints) * n / num_keypoints).astype(int)
         else:
             idx = np.round(np.linspace(0, n - 1, num_keypoints)).astype(int)
-        cur_out.append(camera.table_to_pixel(current[idx]))
-        goal_out.append(camera.table_to_pixel(goal[idx]))
+        cur_out.append(camera.table_to_pixel(current[idx], image_size=height))
+        goal_out.append(camera.table_to_pixel(goal[idx], image_size=height))
     cur = torch.from_numpy(np.stack(cur_out)).float().to(env_state.device)
     goal = torch.from_numpy(np.stack(goal_out)).float().to(env_state.device)
     return pixels_to_normalized(cur, height, width), pixels_to_normalized(goal, height, width)
@@ -114,7 +116,8 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         current, goal, _, _ = self._images(batch)
         kp_current, kp_goal = self._keypoints(batch, current, goal)
         pick_rc, place_rc, _, _ = self.net.predict(current, goal, kp_current, kp_goal)
-        return torch.cat([pixel_index_to_table(pick_rc), pixel_index_to_table(place_rc)], dim=-1)
+        size = current.shape[-2]
+        return torch.cat([pixel_index_to_table(pick_rc, size), pixel_index_to_table(place_rc, size)], dim=-1)
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         current, goal, next_image, next_valid = self._images(batch)
@@ -164,7 +167,9 @@ class GraphTransporterPolicy(PreTrainedPolicy):
             license=license or "apache-2.0",
             library_name="lerobot",
             pipeline_tag="robotics",
-            tags=sorted(set(tags or []) | {"robotics", "lerobot", model_type, "graph-transporter", "deformable"}),
+            tags=sorted(
+                set(tags or []) | {"robotics", "lerobot", model_type, "graph-transporter", "deformable"}
+            ),
             model_name=model_type,
             datasets=dataset_repo_id,
         )
@@ -177,25 +182,52 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         )
         return ModelCard(f"---\n{card_data.to_yaml()}\n---\n\n{text}")
 
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path: str | Path, *args: Any, **kwargs: Any):
+        """As LeRobot's, with errors that say what is wrong with a local checkpoint and how to fix it."""
+        from lerobot_graph_transporter.hub import check_local_checkpoint
+
+        check_local_checkpoint(pretrained_name_or_path, needs_config=kwargs.get("config") is None)
+        return super().from_pretrained(pretrained_name_or_path, *args, **kwargs)
+
     # -- helpers -----------------------------------------------------------------------------
 
     def _images(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor | None, Tensor | None]:
         """Current and goal images (B,3,H,W); plus the next frame when the dataset was asked
         for two observation steps (delta indices [0, 1]) to train the keypoint detector."""
+        for key in (self.config.image_key, self.config.goal_image_key):
+            if key not in batch:
+                raise KeyError(
+                    f"Graph-Transporter needs {key!r} in its input; got {sorted(batch)}. Check that the "
+                    "env or dataset provides a current and a goal image (graph-transporter generate, "
+                    "--env.type=deformable)."
+                )
         current = batch[self.config.image_key]
         goal = batch[self.config.goal_image_key]
+        expected = tuple(self.config.input_features[self.config.image_key].shape)
+        for key, image in ((self.config.image_key, current), (self.config.goal_image_key, goal)):
+            if tuple(image.shape[-3:]) != expected:
+                raise ValueError(
+                    f"{key} has shape {tuple(image.shape[-3:])} but this checkpoint was trained on "
+                    f"{expected} images. Use an env / dataset rendered at that size, or train a "
+                    "new policy on this data."
+                )
         next_image = next_valid = None
+        # Slices of the stacked (B, T, C, H, W) tensors are made contiguous: strided inputs send
+        # CPU convolutions down a slow path.
         if current.dim() == 5:
             if current.shape[1] > 1:
-                next_image = current[:, 1]
+                next_image = current[:, 1].contiguous()
                 pad = batch.get(f"{self.config.image_key}_is_pad")
                 next_valid = ~pad[:, 1] if pad is not None else None
-            current = current[:, 0]
+            current = current[:, 0].contiguous()
         if goal.dim() == 5:
-            goal = goal[:, 0]
+            goal = goal[:, 0].contiguous()
         return current, goal, next_image, next_valid
 
-    def _keypoints(self, batch: dict[str, Tensor], current: Tensor, goal: Tensor) -> tuple[Tensor | None, Tensor | None]:
+    def _keypoints(
+        self, batch: dict[str, Tensor], current: Tensor, goal: Tensor
+    ) -> tuple[Tensor | None, Tensor | None]:
         if not self.config.use_graph:
             return None, None
         height, width = current.shape[-2:]

@@ -11,7 +11,11 @@ from __future__ import annotations
 from typing import Any
 
 import torch
-from lerobot.processor import PolicyAction, PolicyProcessorPipeline, make_default_pre_post_processors
+from lerobot.processor import (
+    PolicyAction,
+    PolicyProcessorPipeline,
+    make_default_pre_post_processors,
+)
 
 from lerobot_graph_transporter.configuration_graph_transporter import GraphTransporterConfig
 

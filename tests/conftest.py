@@ -3,7 +3,10 @@ part, so the dataset, policy and end-to-end tests share it)."""
 
 from __future__ import annotations
 
+import json
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -29,3 +32,48 @@ def tiny_dataset(tmp_path_factory, tiny_plan) -> Path:
     root = tmp_path_factory.mktemp("data") / "tiny"
     generate(root, TINY_REPO_ID, tiny_plan, workers=2, progress=False)
     return root
+
+
+BIN = Path(sys.executable).parent
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+SMALL = [
+    "--policy.fcn_width=8",
+    "--policy.detector_width=8",
+    "--policy.crop_size=16",
+    "--policy.gcn_hidden=16",
+]
+
+
+def subprocess_env(**extra: str) -> dict:
+    env = dict(os.environ)
+    env.update(HF_HUB_OFFLINE="1", WANDB_MODE="disabled", OMP_NUM_THREADS="1", **extra)
+    return env
+
+
+@pytest.fixture(scope="session")
+def trained(tiny_dataset, tmp_path_factory) -> Path:
+    """A 3-step lerobot-train run on the tiny dataset's train split (tiny network widths)."""
+    from lerobot_graph_transporter.demonstrations.generate import episodes_of
+
+    out = tmp_path_factory.mktemp("train") / "run"
+    # The ready config of configs/, with the data and sizes of this test on top.
+    cmd = [
+        str(BIN / "lerobot-train"),
+        f"--config_path={CONFIGS / 'graph_transporter.json'}",
+        *SMALL,
+        f"--dataset.repo_id={TINY_REPO_ID}",
+        f"--dataset.root={tiny_dataset}",
+        f"--dataset.episodes={json.dumps(episodes_of(tiny_dataset, 'train'))}",
+        f"--output_dir={out}",
+        "--steps=3",
+        "--batch_size=2",
+        "--num_workers=0",
+        "--log_freq=1",
+        "--save_freq=3",
+        "--seed=1",
+        "--wandb.enable=false",
+    ]
+    run = subprocess.run(cmd, capture_output=True, text=True, env=subprocess_env(), timeout=600)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    (out.parent / "train.log").write_text(run.stdout + run.stderr)
+    return out

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 import torch
 from conftest import TINY_REPO_ID
-
 from gym_deformable import camera
 from gym_deformable.state import ENV_STATE_DIM, unpack_environment_state
+
 from lerobot_graph_transporter.cli import main as cli_main
 from lerobot_graph_transporter.demonstrations import generate as generate_mod
 from lerobot_graph_transporter.demonstrations.generate import (
@@ -79,12 +79,17 @@ def test_split_bookkeeping(tiny_dataset, tiny_plan):
     episodes = sidecar["episodes"]
     assert [e["episode_index"] for e in episodes] == list(range(6))
     for obj in ("rope", "ring"):
-        assert sorted(e["split"] for e in episodes if e["object"] == obj) == ["test", "train", "val"]
+        assert sorted(e["split"] for e in episodes if e["object"] == obj) == [
+            "test",
+            "train",
+            "val",
+        ]
     info = json.loads((tiny_dataset / "meta" / "info.json").read_text())
     assert info["splits"] == {"train": "0:2", "val": "2:4", "test": "4:6"}
     assert episodes_of(tiny_dataset, "train") == [0, 1]
-    assert episodes_of(tiny_dataset, "test", "ring") == [e["episode_index"] for e in episodes
-                                                         if e["split"] == "test" and e["object"] == "ring"]
+    assert episodes_of(tiny_dataset, "test", "ring") == [
+        e["episode_index"] for e in episodes if e["split"] == "test" and e["object"] == "ring"
+    ]
     lengths = [e["n_actions"] for e in episodes]
     ds = _load(tiny_dataset)
     assert sum(lengths) == len(ds)
@@ -144,9 +149,23 @@ def test_interrupted_run_resumes_to_the_same_dataset(tmp_path, monkeypatch, tiny
 
 def test_killed_generator_resumes(tmp_path):
     root = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "lerobot_graph_transporter.cli", "generate", "--root", str(root),
-           "--repo-id", TINY_REPO_ID, "--tasks-per-object", "3", "--objects", "rope", "--seed", "5",
-           "--no-progress"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "lerobot_graph_transporter.cli",
+        "generate",
+        "--root",
+        str(root),
+        "--repo-id",
+        TINY_REPO_ID,
+        "--tasks-per-object",
+        "3",
+        "--objects",
+        "rope",
+        "--seed",
+        "5",
+        "--no-progress",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     staging = staging_dir(root)
     deadline = time.time() + 120
@@ -183,8 +202,20 @@ def test_bad_arguments_fail_before_any_work(tmp_path, capsys, args, message):
 
 
 def test_root_with_a_different_dataset_is_refused(tiny_dataset, tmp_path, capsys):
-    code = cli_main(["generate", "--root", str(tiny_dataset), "--repo-id", TINY_REPO_ID,
-                     "--tasks-per-object", "4", "--seed", "123", "--no-progress"])
+    code = cli_main(
+        [
+            "generate",
+            "--root",
+            str(tiny_dataset),
+            "--repo-id",
+            TINY_REPO_ID,
+            "--tasks-per-object",
+            "4",
+            "--seed",
+            "123",
+            "--no-progress",
+        ]
+    )
     assert code == 2
     err = capsys.readouterr().err
     assert "other settings" in err or "different settings" in err

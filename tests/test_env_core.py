@@ -160,8 +160,9 @@ def test_oracle_reduces_distance(rope_env: DeformableEnv, ring_env: DeformableEn
             _, reward, terminated, truncated, info = env.step(env.oracle_action())
             dists.append(info["distance"])
             assert not truncated
+            assert reward == -1.0  # one action's cost
             if terminated:
-                assert reward == 1.0 and info["is_success"]
+                assert info["is_success"]
                 break
         assert dists[-1] < 0.7 * dists[0]
         assert info["pick_succeeded"]
@@ -173,3 +174,10 @@ def test_render_matches_observation(rope_env: DeformableEnv) -> None:
     assert frame is not None and frame.tobytes() == obs["pixels"]["top"].tobytes()
     # The goal image is not the current image (the task is not solved yet).
     assert frame.tobytes() != obs["pixels"]["goal"].tobytes()
+
+
+def test_lerobot_rollout_marker_is_accepted_but_typos_are_not(rope_env: DeformableEnv) -> None:
+    _, info = rope_env.reset(seed=3, options={"lerobot_new_rollout": True})
+    assert "is_success" in info
+    with pytest.raises(ValueError, match="unknown reset options"):
+        rope_env.reset(seed=3, options={"goal_xyz": None})

@@ -8,7 +8,11 @@ import pytest
 from lerobot_graph_transporter.demonstrations.plan import GenerationPlan, parse_range, task_seed
 from lerobot_graph_transporter.evaluation.lerobot_runs import learning_curve, summarize_eval
 from lerobot_graph_transporter.evaluation.metrics import imitation_error, wilson_interval
-from lerobot_graph_transporter.evaluation.results import results_json, results_markdown, write_results
+from lerobot_graph_transporter.evaluation.results import (
+    results_json,
+    results_markdown,
+    write_results,
+)
 
 
 def test_paper_plan_has_the_papers_split():
@@ -92,10 +96,22 @@ def test_wilson_interval():
 def _fake_results():
     return {
         "graph_transporter": {
-            "rope": {"e_pick": 0.02, "e_place": 0.01, "success_rate": 0.9, "n_tasks": 10, "successes": 9,
-                     "mean_actions_successful": 7.5},
-            "ring": {"e_pick": 0.03, "e_place": 0.02, "success_rate": 0.5, "n_tasks": 10, "successes": 5,
-                     "mean_actions_successful": 12.0},
+            "rope": {
+                "e_pick": 0.02,
+                "e_place": 0.01,
+                "success_rate": 0.9,
+                "n_tasks": 10,
+                "successes": 9,
+                "mean_actions_successful": 7.5,
+            },
+            "ring": {
+                "e_pick": 0.03,
+                "e_place": 0.02,
+                "success_rate": 0.5,
+                "n_tasks": 10,
+                "successes": 5,
+                "mean_actions_successful": 12.0,
+            },
         },
         "baseline": {"rope": {"e_pick": 0.05, "e_place": 0.04}},
     }
@@ -115,7 +131,9 @@ def test_results_writer(tmp_path):
     assert "| Graph-Transporter | paper | 0.045 | 0.031 | 0.068 | 0.020 |" in md
     assert "| Graph-Transporter | ours | 0.020 | 0.010 | 0.030 | 0.020 |" in md
     assert "90 %" in md and "73 %" in md
-    assert "graph-transporter reproduce" in results_markdown(_fake_results(), {"command": "graph-transporter reproduce"})
+    assert "graph-transporter reproduce" in results_markdown(
+        _fake_results(), {"command": "graph-transporter reproduce"}
+    )
     assert math.isclose(results_json(_fake_results())["graph_transporter"]["ring"]["success_rate"], 0.5)
 
 

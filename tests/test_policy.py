@@ -5,10 +5,10 @@ from __future__ import annotations
 import pytest
 import torch
 from conftest import TINY_REPO_ID
-from lerobot.configs.types import FeatureType, PolicyFeature
-
 from gym_deformable import camera
 from gym_deformable.state import ENV_STATE_DIM
+from lerobot.configs.types import FeatureType, PolicyFeature
+
 from lerobot_graph_transporter.configuration_graph_transporter import GraphTransporterConfig
 from lerobot_graph_transporter.modeling_graph_transporter import (
     GraphTransporterPolicy,
@@ -39,7 +39,11 @@ def small_config(**kwargs) -> GraphTransporterConfig:
 
 
 def test_registered_through_lerobots_factories():
-    from lerobot.policies.factory import get_policy_class, make_policy_config, make_pre_post_processors
+    from lerobot.policies.factory import (
+        get_policy_class,
+        make_policy_config,
+        make_pre_post_processors,
+    )
 
     cfg = make_policy_config("graph_transporter", device="cpu")
     assert isinstance(cfg, GraphTransporterConfig)
@@ -100,8 +104,13 @@ def _batch(n: int, two_steps: bool = False) -> dict[str, torch.Tensor]:
     lo, hi = camera.WORKSPACE_BOUNDS[:, 0], camera.WORKSPACE_BOUNDS[:, 1]
     xy = torch.rand(n, 4, generator=g, dtype=torch.float64)
     action = torch.stack(
-        [lo[0] + xy[:, 0] * (hi[0] - lo[0]), lo[1] + xy[:, 1] * (hi[1] - lo[1]),
-         lo[0] + xy[:, 2] * (hi[0] - lo[0]), lo[1] + xy[:, 3] * (hi[1] - lo[1])], dim=1
+        [
+            lo[0] + xy[:, 0] * (hi[0] - lo[0]),
+            lo[1] + xy[:, 1] * (hi[1] - lo[1]),
+            lo[0] + xy[:, 2] * (hi[0] - lo[0]),
+            lo[1] + xy[:, 3] * (hi[1] - lo[1]),
+        ],
+        dim=1,
     ).float()
     batch = {
         "observation.images.top": torch.rand(shape, generator=g),

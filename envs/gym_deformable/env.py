@@ -4,8 +4,9 @@ One PyBullet client (``p.DIRECT``) per instance, so several envs can live in one
 ``step`` is one pick-and-place executed by the suction arm (robot.py); observations are the
 current and goal top-down images (camera.py) plus the packed ``environment_state`` (state.py).
 
-Reward: 1.0 on the step that reaches success, else 0.0 (sparse, as the paper's success metric;
-the dense distance is in ``info["distance"]``). ``terminated`` = success; ``truncated`` is
+Reward: -1.0 for every action (so an episode's return is minus the number of actions it used,
+which is what ``lerobot-eval`` reports as ``sum_reward``); success is ``info["is_success"]`` and
+``terminated``, the distance is in ``info["distance"]``. ``terminated`` = success; ``truncated`` is
 always False here, the registered ``TimeLimit`` (20 steps) truncates.
 
 Actions are ``[pick_x, pick_y, place_x, place_y]`` in table metres. A NaN/inf action raises
@@ -44,6 +45,11 @@ from gym_deformable.tasks import (
 )
 
 OBJECTS: dict[str, tuple[int, bool]] = {"rope": (ROPE_BEADS, False), "ring": (RING_BEADS, True)}
+TASK_DESCRIPTIONS: dict[str, str] = {
+    "rope": "rearrange the rope to match the goal image",
+    "ring": "rearrange the rope ring to match the goal image",
+}
+"""The language task of each object: LeRobot's rollout reads ``task`` / ``task_description``."""
 OBS_TYPES: tuple[str, ...] = ("pixels_state", "state")
 TIME_STEP: float = 1.0 / 240.0
 SOLVER_ITERATIONS: int = 30
@@ -106,7 +112,7 @@ class DeformableEnv(gym.Env):
         self._build_world()
         self.goal_xy = self.chain.xy()
         self.goal_image = np.zeros((self.image_size, self.image_size, 3), np.uint8)
-        self.task: TaskPlan | None = None
+        self.task_plan: TaskPlan | None = None
         self.n_actions = 0
         self._last_info: dict[str, Any] = {}
 
@@ -233,7 +239,9 @@ class DeformableEnv(gym.Env):
         "goal_xy": (n, 2)}`` (either or both, table metres, beads one rest length apart);
         whatever is missing is sampled. The goal image is rendered from the settled goal."""
         super().reset(seed=seed)
-        options = dict(options or {})
+        # Callers' own markers (LeRobot's rollout passes ``lerobot_new_rollout``) are ignored;
+        # any other unknown key is a typo worth an error.
+        options = {k: v for k, v in (options or {}).items() if not str(k).startswith("lerobot_")}
         unknown = set(options) - {"initial_xy", "goal_xy"}
         if unknown:
             raise ValueError(
@@ -256,7 +264,7 @@ class DeformableEnv(gym.Env):
             self._place(goal)
             plan = sample_task(self.np_random, self.is_ring)
             plan.start_offset = np.zeros(2)
-        self.task = plan
+        self.task_plan = plan
         self.goal_xy = self.chain.xy()
         if self.obs_type == "pixels_state" or self.render_mode == "rgb_array":
             self.goal_image = self._render_rgb()
@@ -286,7 +294,7 @@ class DeformableEnv(gym.Env):
         info = self._info(result.pick_succeeded, action_clipped)
         info["reachable"] = bool(result.reachable)
         self._last_info = info
-        reward = 1.0 if info["is_success"] else 0.0
+        reward = -1.0  # a cost per action: an episode's return is minus the actions it used
         return self._obs(), reward, info["is_success"], False, info
 
     def render(self) -> np.ndarray | None:
@@ -294,6 +302,14 @@ class DeformableEnv(gym.Env):
         if self.render_mode is None:
             return None
         return self._render_rgb()
+
+    @property
+    def task_description(self) -> str:
+        return TASK_DESCRIPTIONS[self.object]
+
+    @property
+    def task(self) -> str:
+        return TASK_DESCRIPTIONS[self.object]
 
     # --- oracle / introspection ------------------------------------------------------------
     def oracle_action(self) -> np.ndarray:

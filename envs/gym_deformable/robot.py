@@ -44,6 +44,9 @@ SETTLE_SPEED: float = 0.004
 REACH_TOLERANCE: float = 0.004
 """A tip target the IK misses by more than this (metres) counts as unreachable."""
 SUCTION_MAX_FORCE: float = 100.0
+CARRY_SOLVER_ITERATIONS: int = 60
+"""Solver iterations while a bead is held (lift, carry, lower): a dragged ring stretched its
+constraints up to 3.2 mm with the world's 30; settling uses the world's setting again."""
 _DOWN = p.getQuaternionFromEuler([np.pi, 0.0, 0.0])
 
 
@@ -225,12 +228,18 @@ class SuctionArm:
         carried = np.array([place_xy[0], place_xy[1], lifted[2]])
         lowered = np.array([place_xy[0], place_xy[1], contact[2]])
         reachable = True
+        base_iterations = p.getPhysicsEngineParameters(physicsClientId=self.client)[
+            "numSolverIterations"]
+        p.setPhysicsEngineParameter(
+            numSolverIterations=CARRY_SOLVER_ITERATIONS, physicsClientId=self.client)
         for target, step in ((lifted, LIFT_STEP), (carried, MOVE_STEP), (lowered, LIFT_STEP)):
             start = self.tip_position()
             for wp in _segment(start, target, step):
                 if self.move_tip(wp) > REACH_TOLERANCE:
                     reachable = False
                 p.stepSimulation(physicsClientId=self.client)
+        p.setPhysicsEngineParameter(
+            numSolverIterations=base_iterations, physicsClientId=self.client)
         self.release()
         self.go_home()
         settle(self.client, chain)

@@ -110,8 +110,13 @@ def run_task(task: TaskSpec, max_actions: int = 20, max_attempts: int = MAX_ATTE
             env_state=np.stack(states),
         )
     return EpisodeResult(
-        task, STATUS_DROPPED, 0, float(info.get("distance", np.nan)), time.perf_counter() - start,
-        skipped=skipped, dropped=dropped,
+        task,
+        STATUS_DROPPED,
+        0,
+        float(info.get("distance", np.nan)),
+        time.perf_counter() - start,
+        skipped=skipped,
+        dropped=dropped,
     )
 
 

@@ -24,7 +24,6 @@ import numpy as np
 from lerobot_graph_transporter.demonstrations.episodes import (
     STATUS_DROPPED,
     STATUS_KEPT,
-    EpisodeResult,
     episode_path,
     finished_indices,
     load_episode_file,
@@ -32,7 +31,12 @@ from lerobot_graph_transporter.demonstrations.episodes import (
     run_task,
     save_episode_file,
 )
-from lerobot_graph_transporter.demonstrations.plan import TASK_TEXT, GenerationPlan, TaskSpec, parse_range
+from lerobot_graph_transporter.demonstrations.plan import (
+    TASK_TEXT,
+    GenerationPlan,
+    TaskSpec,
+    parse_range,
+)
 
 SIDECAR = "meta/graph_transporter.json"
 FPS = 2  # one frame per pick-and-place; matches the env's render_fps
@@ -114,8 +118,7 @@ def _check_root(root: Path, staging: Path, plan: GenerationPlan, task_range: ran
         sidecar = root / SIDECAR
         if not sidecar.exists():
             raise ValueError(
-                f"--root {root} exists and is not a graph-transporter dataset; choose an empty or "
-                "new folder."
+                f"--root {root} exists and is not a graph-transporter dataset; choose an empty or new folder."
             )
         info = json.loads(sidecar.read_text())
         if GenerationPlan.from_json(info["plan"]) != plan or info["task_range"] != [
@@ -352,7 +355,11 @@ def write_sequence_length_figure(root: Path, lengths: dict[str, list[int]]) -> P
     png = Path(root) / "sequence_lengths.png"
     fig.savefig(png, dpi=120)
     plt.close(fig)
-    lines = ["# Sequence lengths", "", "| object | episodes | mean | median | min | max | in 4..19 |"]
+    lines = [
+        "# Sequence lengths",
+        "",
+        "| object | episodes | mean | median | min | max | in 4..19 |",
+    ]
     lines.append("|---|---|---|---|---|---|---|")
     for obj, lens in lengths.items():
         a = np.asarray(lens)

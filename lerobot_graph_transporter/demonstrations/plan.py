@@ -11,13 +11,11 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from gym_deformable.env import TASK_DESCRIPTIONS
 
 OBJECTS = ("rope", "ring")
 SPLITS = ("train", "val", "test")
-TASK_TEXT = {
-    "rope": "rearrange the rope to match the goal image",
-    "ring": "rearrange the rope ring to match the goal image",
-}
+TASK_TEXT = TASK_DESCRIPTIONS  # the same words the env reports, so train and eval agree
 
 
 @dataclass(frozen=True)
@@ -74,7 +72,7 @@ class GenerationPlan:
         sizes = self.split_sizes()
         out: list[TaskSpec] = []
         for split in SPLITS:
-            for k in range(sizes[split]):
+            for _ in range(sizes[split]):
                 for obj in self.objects:
                     index = len(out)
                     out.append(TaskSpec(index, obj, split, task_seed(self.seed, index)))

@@ -13,7 +13,12 @@ def _cmd_imitation(args: argparse.Namespace) -> int:
     from lerobot_graph_transporter.evaluation.imitation import evaluate_imitation
 
     errors = evaluate_imitation(
-        args.policy_path, args.dataset_root, args.dataset_repo_id, args.split, args.batch_size, args.device
+        args.policy_path,
+        args.dataset_root,
+        args.dataset_repo_id,
+        args.split,
+        args.batch_size,
+        args.device,
     )
     print(f"| object | e_pick | e_place | frames ({args.split}) |\n|---|---|---|---|")
     for obj, e in errors.items():
@@ -86,7 +91,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
         help="the small embedded run of the whole pipeline (the README's first command)",
-        description="reproduce --preset demo: a few dozen tasks, a short training, a few evaluation episodes.",
+        description="reproduce --preset demo: a few dozen tasks, a short training, a few eval episodes.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     _add_pipeline_args(p)

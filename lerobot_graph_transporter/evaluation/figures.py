@@ -71,11 +71,13 @@ def success_vs_actions(ours: dict, out: Path, max_actions: int = 20) -> Path | N
 
 
 @torch.no_grad()
-def keypoints_and_heatmaps(checkpoint: Path, root: Path, repo_id: str, out: Path, device: str, n: int = 4) -> Path:
+def keypoints_and_heatmaps(
+    checkpoint: Path, root: Path, repo_id: str, out: Path, device: str, n: int = 4
+) -> Path:
     """Test images with the policy's keypoints, its pick and place maps and the oracle's action."""
+    from gym_deformable import camera
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from gym_deformable import camera
     from lerobot_graph_transporter.demonstrations.generate import episodes_of
     from lerobot_graph_transporter.evaluation.imitation import load_policy
 
@@ -98,12 +100,20 @@ def keypoints_and_heatmaps(checkpoint: Path, root: Path, repo_id: str, out: Path
             kps = kp_current if j == 0 else kp_goal
             if kps is not None:
                 k = kps[i].cpu().numpy()
-                axes[i, j].scatter((k[:, 0] + 1) / 2 * w, (k[:, 1] + 1) / 2 * h, s=12, c="yellow", edgecolors="k")
+                axes[i, j].scatter(
+                    (k[:, 0] + 1) / 2 * w, (k[:, 1] + 1) / 2 * h, s=12, c="yellow", edgecolors="k"
+                )
             axes[i, j].set_title(f"{title} + keypoints", fontsize=8)
         axes[i, 2].imshow(cur[i])
         axes[i, 2].imshow(pick_p[i].cpu().numpy(), alpha=0.6, cmap="magma")
         axes[i, 2].scatter([oracle[0, 1]], [oracle[0, 0]], marker="x", c="cyan", label="oracle")
-        axes[i, 2].scatter([pick_rc[i, 1].item() + 0.5], [pick_rc[i, 0].item() + 0.5], marker="+", c="lime", label="ours")
+        axes[i, 2].scatter(
+            [pick_rc[i, 1].item() + 0.5],
+            [pick_rc[i, 0].item() + 0.5],
+            marker="+",
+            c="lime",
+            label="ours",
+        )
         axes[i, 2].set_title("pick map", fontsize=8)
         axes[i, 3].imshow(goal[i])
         axes[i, 3].imshow(place_p[i].cpu().numpy(), alpha=0.6, cmap="magma")
@@ -138,5 +148,7 @@ def make_all(
         if path:
             paths.append(path)
     for model, ckpt in checkpoints.items():
-        paths.append(keypoints_and_heatmaps(ckpt, root, repo_id, figure_dir / f"heatmaps_{model}.png", device))
+        paths.append(
+            keypoints_and_heatmaps(ckpt, root, repo_id, figure_dir / f"heatmaps_{model}.png", device)
+        )
     return paths

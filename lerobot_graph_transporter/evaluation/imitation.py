@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
 from gym_deformable import camera
+
 from lerobot_graph_transporter.demonstrations.generate import load_sidecar
 from lerobot_graph_transporter.evaluation.metrics import imitation_error
 
@@ -57,8 +57,18 @@ def evaluate_imitation(
         inputs = preprocessor(dict(batch))
         predicted = policy.select_action(inputs).cpu().numpy()
         height, width = batch[policy.config.image_key].shape[-2:]
-        e_pick = imitation_error(camera.table_to_pixel(predicted[:, :2]), camera.table_to_pixel(oracle[:, :2]), height, width)
-        e_place = imitation_error(camera.table_to_pixel(predicted[:, 2:]), camera.table_to_pixel(oracle[:, 2:]), height, width)
+        e_pick = imitation_error(
+            camera.table_to_pixel(predicted[:, :2]),
+            camera.table_to_pixel(oracle[:, :2]),
+            height,
+            width,
+        )
+        e_place = imitation_error(
+            camera.table_to_pixel(predicted[:, 2:]),
+            camera.table_to_pixel(oracle[:, 2:]),
+            height,
+            width,
+        )
         for obj, ep, el in zip(objects, e_pick, e_place, strict=True):
             errors.setdefault(obj, {"pick": [], "place": []})
             errors[obj]["pick"].append(ep)

@@ -83,7 +83,12 @@ def train(
         return checkpoint_dir(train_dir)
     if done > 0:
         cfg = checkpoint_dir(train_dir) / "train_config.json"
-        cmd = [lerobot_executable("lerobot-train"), f"--config_path={cfg}", "--resume=true"]
+        cmd = [
+            lerobot_executable("lerobot-train"),
+            f"--config_path={cfg}",
+            "--resume=true",
+            f"--steps={steps}",
+        ]
     else:
         if train_dir.exists():  # started but never checkpointed: start over
             shutil.rmtree(train_dir)

@@ -77,7 +77,8 @@ def _machine() -> str:
     import torch
 
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
-    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, {gpu}, torch {torch.__version__}"
+    cpu = platform.processor() or platform.machine()
+    return f"{cpu}, {os.cpu_count()} cores, {gpu}, torch {torch.__version__}"
 
 
 def reproduce(
@@ -104,7 +105,7 @@ def reproduce(
 
     ours: dict = {}
     checkpoints: dict[str, Path] = {}
-    for i, model in enumerate(models):
+    for model in models:
         print(f"[2/5] training {model}: {preset.steps} steps, batch {preset.batch_size}", flush=True)
         checkpoints[model] = lerobot_runs.train(
             output_dir / "train" / model,
@@ -125,13 +126,18 @@ def reproduce(
         if cache.exists():
             errors = json.loads(cache.read_text())
         else:
-            errors = evaluate_imitation(checkpoints[model], root, repo_id, "test", device=device, progress=progress)
+            errors = evaluate_imitation(
+                checkpoints[model], root, repo_id, "test", device=device, progress=progress
+            )
             cache.parent.mkdir(parents=True, exist_ok=True)
             cache.write_text(json.dumps(errors, indent=2))
         ours[model] = {obj: dict(v) for obj, v in errors.items()}
     for model in models:
         for obj, task in ENV_TASKS.items():
-            print(f"[4/5] lerobot-eval {model} on {task}: {preset.eval_episodes} held-out tasks", flush=True)
+            print(
+                f"[4/5] lerobot-eval {model} on {task}: {preset.eval_episodes} held-out tasks",
+                flush=True,
+            )
             summary = lerobot_runs.evaluate(
                 output_dir / "eval" / model / obj,
                 checkpoints[model],
@@ -148,7 +154,9 @@ def reproduce(
     figure_paths = figures.make_all(output_dir, root, repo_id, checkpoints, ours, figure_dir, device)
     wall = time.perf_counter() - start
     context = {
-        "command": " ".join(["graph-transporter", *sys.argv[1:]]) if sys.argv else "graph-transporter reproduce",
+        "command": " ".join(["graph-transporter", *sys.argv[1:]])
+        if sys.argv
+        else "graph-transporter reproduce",
         "commit": _git_commit(),
         "machine": _machine(),
         "preset": preset_name,

@@ -39,8 +39,7 @@ class FCN(nn.Module):
     Output has the input's height and width, which must be divisible by ``2**depth``.
     """
 
-    def __init__(self, in_channels: int = 6, out_channels: int = 1, width: int = 32,
-                 depth: int = 3) -> None:
+    def __init__(self, in_channels: int = 6, out_channels: int = 1, width: int = 32, depth: int = 3) -> None:
         super().__init__()
         if depth < 1:
             raise ValueError("depth must be at least 1")
@@ -63,8 +62,7 @@ class FCN(nn.Module):
         h, w = x.shape[-2:]
         factor = 2**self.depth
         if h % factor or w % factor:
-            raise ValueError(f"FCN with depth {self.depth} needs H and W divisible by {factor}, "
-                             f"got {h}x{w}")
+            raise ValueError(f"FCN with depth {self.depth} needs H and W divisible by {factor}, got {h}x{w}")
         skips = [self.stem(x)]
         for block in self.down:
             skips.append(block(F.max_pool2d(skips[-1], 2)))

@@ -43,8 +43,9 @@ def normalized_adjacency(adjacency: Tensor) -> Tensor:
 class GCN(nn.Module):
     """Graph convolution H^{l+1} = sigmoid(Â H^l W^l + b^l); sigmoid as in the authors' code."""
 
-    def __init__(self, in_features: int = 2, hidden: int = 64, num_layers: int = 2,
-                 k_neighbors: int = 2) -> None:
+    def __init__(
+        self, in_features: int = 2, hidden: int = 64, num_layers: int = 2, k_neighbors: int = 2
+    ) -> None:
         super().__init__()
         self.k_neighbors = k_neighbors
         dims = [in_features] + [hidden] * num_layers
@@ -69,8 +70,14 @@ class GraphEncoder(nn.Module):
     place kernel is the plain query crop (the no-graph Transporter); gradients still reach it.
     """
 
-    def __init__(self, num_keypoints: int = 16, hidden: int = 64, kernel_channels: int = 3,
-                 crop_size: int = 64, k_neighbors: int = 2) -> None:
+    def __init__(
+        self,
+        num_keypoints: int = 16,
+        hidden: int = 64,
+        kernel_channels: int = 3,
+        crop_size: int = 64,
+        k_neighbors: int = 2,
+    ) -> None:
         super().__init__()
         self.num_keypoints = num_keypoints
         self.kernel_shape = (kernel_channels, crop_size, crop_size)

@@ -27,8 +27,9 @@ __all__ = [
 ]
 
 
-def pixel_centers(size: int, device: torch.device | None = None,
-                  dtype: torch.dtype = torch.float32) -> Tensor:
+def pixel_centers(
+    size: int, device: torch.device | None = None, dtype: torch.dtype = torch.float32
+) -> Tensor:
     """Normalised coordinates of the ``size`` pixel centres along one axis, in ``(-1, 1)``."""
     return (torch.arange(size, device=device, dtype=dtype) * 2 + 1) / size - 1
 
@@ -112,15 +113,15 @@ class KeypointDetector(nn.Module):
 
     stride = 4
 
-    def __init__(self, num_keypoints: int = 16, in_channels: int = 3, width: int = 32,
-                 inv_std: float = 10.0) -> None:
+    def __init__(
+        self, num_keypoints: int = 16, in_channels: int = 3, width: int = 32, inv_std: float = 10.0
+    ) -> None:
         super().__init__()
         self.num_keypoints = num_keypoints
         self.in_channels = in_channels
         self.inv_std = inv_std
         self.encoder = _trunk(in_channels, width)
-        self.keypointer = nn.Sequential(_trunk(in_channels, width),
-                                        nn.Conv2d(width, num_keypoints, 1))
+        self.keypointer = nn.Sequential(_trunk(in_channels, width), nn.Conv2d(width, num_keypoints, 1))
         half = max(width // 2, 1)
         self.decoder = nn.Sequential(
             _conv(width, width),
@@ -133,8 +134,7 @@ class KeypointDetector(nn.Module):
 
     def _check(self, images: Tensor) -> None:
         if images.dim() != 4 or images.shape[1] != self.in_channels:
-            raise ValueError(f"expected (B, {self.in_channels}, H, W) images, "
-                             f"got {tuple(images.shape)}")
+            raise ValueError(f"expected (B, {self.in_channels}, H, W) images, got {tuple(images.shape)}")
         h, w = images.shape[-2:]
         if h % self.stride or w % self.stride:
             raise ValueError(f"image size {h}x{w} must be divisible by {self.stride}")
@@ -163,8 +163,7 @@ class KeypointDetector(nn.Module):
         transported = (1 - h_s) * (1 - h_t) * f_s + h_t * f_t
         return self.decoder(transported)
 
-    def reconstruction_loss(self, source: Tensor, target: Tensor,
-                            valid: Tensor | None = None) -> Tensor:
+    def reconstruction_loss(self, source: Tensor, target: Tensor, valid: Tensor | None = None) -> Tensor:
         """Mean squared reconstruction error over the samples where ``valid`` is true.
 
         With no valid sample the result is a zero that still depends on the parameters, so a

@@ -93,9 +93,7 @@ def cross_correlate(key: Tensor, kernel: Tensor, method: str = "fft") -> Tensor:
     # an FFT length >= H + k - 1 nothing aliases, and out[p] = corr[p - k // 2] (mod length).
     fh, fw = _smooth_length(h + kh - 1), _smooth_length(w + kw - 1)
     dtype = torch.promote_types(key.dtype, torch.float32)
-    spec = torch.fft.rfft2(key.to(dtype), s=(fh, fw)) * torch.fft.rfft2(
-        kernel.to(dtype), s=(fh, fw)
-    ).conj()
+    spec = torch.fft.rfft2(key.to(dtype), s=(fh, fw)) * torch.fft.rfft2(kernel.to(dtype), s=(fh, fw)).conj()
     corr = torch.fft.irfft2(spec.sum(dim=1), s=(fh, fw))
     rows = (torch.arange(h, device=key.device) - before) % fh
     cols = (torch.arange(w, device=key.device) - before) % fw
@@ -127,10 +125,18 @@ class GraphTransporterNet(nn.Module):
     no graph offsets, keypoints ignored.
     """
 
-    def __init__(self, num_keypoints: int = 16, crop_size: int = 64, fcn_width: int = 32,
-                 fcn_depth: int = 3, kernel_channels: int = 3, gcn_hidden: int = 64,
-                 mask_inv_std: float = 10.0, use_graph: bool = True,
-                 image_channels: int = 3) -> None:
+    def __init__(
+        self,
+        num_keypoints: int = 16,
+        crop_size: int = 64,
+        fcn_width: int = 32,
+        fcn_depth: int = 3,
+        kernel_channels: int = 3,
+        gcn_hidden: int = 64,
+        mask_inv_std: float = 10.0,
+        use_graph: bool = True,
+        image_channels: int = 3,
+    ) -> None:
         super().__init__()
         self.num_keypoints = num_keypoints
         self.crop_size = crop_size
@@ -173,8 +179,9 @@ class GraphTransporterNet(nn.Module):
         kp_current = self._require(kp_current, "kp_current")
         return pick_map * self.mask(kp_current, *pick_map.shape[-2:])
 
-    def place_kernel(self, query: Tensor, pick_rc: Tensor, kp_current: Tensor | None,
-                     kp_goal: Tensor | None) -> Tensor:
+    def place_kernel(
+        self, query: Tensor, pick_rc: Tensor, kp_current: Tensor | None, kp_goal: Tensor | None
+    ) -> Tensor:
         """K_s = crop(query, pick) + K_g - K_t (graph model) or the plain crop (baseline)."""
         kernel = crop_around(query, pick_rc, self.crop_size)
         if not self.use_graph:
@@ -183,8 +190,14 @@ class GraphTransporterNet(nn.Module):
         kp_goal = self._require(kp_goal, "kp_goal")
         return kernel + self.encoder_g(kp_goal) - self.encoder_t(kp_current)
 
-    def place_logits(self, query: Tensor, key: Tensor, pick_rc: Tensor,
-                     kp_current: Tensor | None, kp_goal: Tensor | None) -> Tensor:
+    def place_logits(
+        self,
+        query: Tensor,
+        key: Tensor,
+        pick_rc: Tensor,
+        kp_current: Tensor | None,
+        kp_goal: Tensor | None,
+    ) -> Tensor:
         """Correlate the key map with the place kernel, then mask with M_g (graph model)."""
         kernel = self.place_kernel(query, pick_rc, kp_current, kp_goal)
         logits = cross_correlate(key, kernel)
@@ -193,8 +206,14 @@ class GraphTransporterNet(nn.Module):
         return logits
 
     # -- whole model -------------------------------------------------------------------------
-    def forward(self, current: Tensor, goal: Tensor, kp_current: Tensor | None,
-                kp_goal: Tensor | None, pick_rc: Tensor) -> tuple[Tensor, Tensor]:
+    def forward(
+        self,
+        current: Tensor,
+        goal: Tensor,
+        kp_current: Tensor | None,
+        kp_goal: Tensor | None,
+        pick_rc: Tensor,
+    ) -> tuple[Tensor, Tensor]:
         """(B, 3, H, W) x2, keypoints, (B, 2) long pick pixel -> (B, H, W) pick, place logits.
 
         ``pick_rc`` is the oracle pick during training (teacher forcing); see ``predict``.
@@ -205,8 +224,9 @@ class GraphTransporterNet(nn.Module):
         return pick, place
 
     @torch.no_grad()
-    def predict(self, current: Tensor, goal: Tensor, kp_current: Tensor | None,
-                kp_goal: Tensor | None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    def predict(
+        self, current: Tensor, goal: Tensor, kp_current: Tensor | None, kp_goal: Tensor | None
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """Greedy inference: argmax pick, then place given that pick (FCNs run once).
 
         Returns (pick_rc, place_rc) as (B, 2) long (row, col) and the two (B, H, W) logit maps.

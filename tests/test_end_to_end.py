@@ -1,0 +1,108 @@
+"""LeRobot's own tools on a tiny generated dataset: lerobot-train -> checkpoint -> lerobot-eval,
+then the imitation metric, the model card and loading by repo id from the Hub cache, offline."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+
+from conftest import BIN, SMALL, TINY_REPO_ID, subprocess_env
+
+from lerobot_graph_transporter.evaluation import lerobot_runs
+
+
+def test_lerobot_train_writes_a_complete_checkpoint(trained):
+    ckpt = trained / "checkpoints" / "last" / "pretrained_model"
+    names = {p.name for p in ckpt.iterdir()}
+    assert {"config.json", "model.safetensors", "train_config.json"} <= names
+    assert any(n.startswith("policy_preprocessor") for n in names)
+    assert any(n.startswith("policy_postprocessor") for n in names)
+    config = json.loads((ckpt / "config.json").read_text())
+    assert config["type"] == "graph_transporter" and config["fcn_width"] == 8
+    assert lerobot_runs.trained_steps(trained) == 3
+    curve = lerobot_runs.learning_curve(trained.parent / "train.log")
+    assert [p["step"] for p in curve] == [1, 2, 3]
+    assert all("pick_loss" in p and "keypoint_loss" in p for p in curve)
+
+
+def test_plain_flags_work_without_a_config_file(tiny_dataset, tmp_path):
+    """The documented command: --policy.type=graph_transporter and no plugin flag."""
+    cmd = [
+        str(BIN / "lerobot-train"),
+        "--policy.type=graph_transporter",
+        "--policy.use_graph=false",
+        *SMALL,
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        f"--dataset.repo_id={TINY_REPO_ID}",
+        f"--dataset.root={tiny_dataset}",
+        f"--output_dir={tmp_path / 'flags'}",
+        "--steps=1",
+        "--batch_size=2",
+        "--num_workers=0",
+        "--save_freq=1",
+        "--wandb.enable=false",
+    ]
+    run = subprocess.run(cmd, capture_output=True, text=True, env=subprocess_env(), timeout=600)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    config = json.loads((tmp_path / "flags/checkpoints/last/pretrained_model/config.json").read_text())
+    assert config["use_graph"] is False
+
+
+def test_lerobot_eval_runs_the_checkpoint(trained, tmp_path):
+    ckpt = trained / "checkpoints" / "last" / "pretrained_model"
+    out = tmp_path / "eval"
+    cmd = [
+        str(BIN / "lerobot-eval"),
+        f"--policy.path={ckpt}",
+        "--env.type=deformable",
+        "--env.task=RopeRing-v0",
+        "--eval.n_episodes=2",
+        "--eval.batch_size=2",
+        "--policy.device=cpu",
+        f"--output_dir={out}",
+        "--seed=7",
+    ]
+    run = subprocess.run(cmd, capture_output=True, text=True, env=subprocess_env(), timeout=600)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    info = json.loads((out / "eval_info.json").read_text())
+    summary = lerobot_runs.summarize_eval(info)
+    assert summary["n_tasks"] == 2
+    # an untrained policy rarely solves a task; each episode used between 1 and 20 actions
+    assert all(1 <= a <= 20 for a in summary["episode_actions"])
+    assert list(out.glob("videos/**/*.mp4")), "lerobot-eval should write episode videos"
+
+
+def test_imitation_metric_on_the_test_split(trained, tiny_dataset):
+    from lerobot_graph_transporter.evaluation.imitation import evaluate_imitation
+
+    ckpt = trained / "checkpoints" / "last" / "pretrained_model"
+    errors = evaluate_imitation(ckpt, tiny_dataset, TINY_REPO_ID, "test", progress=False)
+    assert set(errors) == {"rope", "ring"}
+    for e in errors.values():
+        assert 0 <= e["e_pick"] <= 1 and 0 <= e["e_place"] <= 1 and e["n_frames"] > 0
+
+
+def test_resume_continues_a_run(trained, tiny_dataset):
+    """lerobot_runs.train resumes from the last checkpoint instead of starting over."""
+    copy = trained.parent / "resumed"
+    shutil.copytree(trained, copy, symlinks=True)
+    cfg_path = copy / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+    cfg = json.loads(cfg_path.read_text())
+    cfg["output_dir"] = str(copy)
+    cfg["steps"] = 4
+    cfg_path.write_text(json.dumps(cfg))
+    lerobot_runs.train(
+        copy,
+        tiny_dataset,
+        TINY_REPO_ID,
+        [0, 1],
+        steps=4,
+        batch_size=2,
+        seed=1,
+        policy_args=SMALL,
+        echo=False,
+        num_workers=0,
+    )
+    assert lerobot_runs.trained_steps(copy) == 4
