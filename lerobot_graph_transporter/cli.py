@@ -103,6 +103,36 @@ def _cmd_episodes(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_export_detector(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "export-detector",
+        help="save a trained checkpoint's keypoint detector, for --policy.detector_path",
+        description=(
+            "Write the keypoint detector of a Graph-Transporter checkpoint as a .safetensors file, "
+            "so that another run can start from it: lerobot-train ... --policy.detector_path=FILE "
+            "[--policy.train_detector=false]."
+        ),
+    )
+    p.add_argument("--policy.path", dest="policy_path", required=True, help="checkpoint folder or Hub id")
+    p.add_argument("--output", type=Path, required=True, help="the .safetensors file to write")
+
+
+def _cmd_export_detector(args: argparse.Namespace) -> int:
+    from safetensors.torch import save_file
+
+    from lerobot_graph_transporter.modeling_graph_transporter import GraphTransporterPolicy
+
+    policy = GraphTransporterPolicy.from_pretrained(args.policy_path)
+    if policy.detector is None:
+        raise ValueError(
+            f"{args.policy_path} has no learned keypoint detector (use_graph=false or ground truth)"
+        )
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    save_file({k: v.contiguous() for k, v in policy.detector.state_dict().items()}, str(args.output))
+    print(f"wrote {args.output}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="graph-transporter",
@@ -115,13 +145,14 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_generate(sub)
     _add_episodes(sub)
+    _add_export_detector(sub)
     from lerobot_graph_transporter.evaluation import commands as eval_commands
 
     eval_commands.add_parsers(sub)
     return parser
 
 
-COMMANDS = {"generate": _cmd_generate, "episodes": _cmd_episodes}
+COMMANDS = {"generate": _cmd_generate, "episodes": _cmd_episodes, "export-detector": _cmd_export_detector}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -7,6 +7,7 @@ import json
 import shutil
 import subprocess
 
+import pytest
 from conftest import BIN, SMALL, TINY_REPO_ID, subprocess_env
 
 from lerobot_graph_transporter.evaluation import lerobot_runs
@@ -106,3 +107,27 @@ def test_resume_continues_a_run(trained, tiny_dataset):
         num_workers=0,
     )
     assert lerobot_runs.trained_steps(copy) == 4
+
+
+def test_detector_export_and_reload(trained, tmp_path):
+    """A trained detector can be saved and loaded by path into a new policy."""
+    import torch
+
+    from lerobot_graph_transporter.cli import main as cli_main
+    from lerobot_graph_transporter.modeling_graph_transporter import GraphTransporterPolicy
+
+    ckpt = trained / "checkpoints" / "last" / "pretrained_model"
+    out = tmp_path / "detector.safetensors"
+    assert cli_main(["export-detector", "--policy.path", str(ckpt), "--output", str(out)]) == 0
+    source = GraphTransporterPolicy.from_pretrained(ckpt)
+    config = source.config
+    config.detector_path = str(out)
+    config.train_detector = False
+    fresh = GraphTransporterPolicy(config)
+    fresh_state = fresh.detector.state_dict()
+    for name, value in source.detector.state_dict().items():
+        assert torch.equal(value, fresh_state[name]), name
+    assert not any(p.requires_grad for p in fresh.detector.parameters())
+    config.detector_path = str(tmp_path / "missing.safetensors")
+    with pytest.raises(FileNotFoundError, match="detector_path"):
+        GraphTransporterPolicy(config)

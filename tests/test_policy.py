@@ -165,16 +165,21 @@ def test_overfits_a_handful_of_frames(tiny_dataset):
     """Ground-truth keypoints, 4 real frames: pick and place pixel errors go to ~0."""
     torch.manual_seed(0)
     batch = _real_batch(tiny_dataset, 4)
-    policy = GraphTransporterPolicy(small_config(keypoint_source="ground_truth", fcn_width=16))
-    opt = torch.optim.Adam(policy.parameters(), lr=3e-3)
-    for _ in range(250):
-        loss, info = policy.forward(batch)
+    policy = GraphTransporterPolicy(small_config(keypoint_source="ground_truth"))
+    opt = torch.optim.Adam(policy.parameters(), lr=5e-3)
+    _, before = policy.forward(batch)
+    for step in range(200):
+        loss, _ = policy.forward(batch)
         opt.zero_grad()
         loss.backward()
         opt.step()
-    _, info = policy.forward(batch)
-    assert info["pick_px_error"] <= 1.5, info
-    assert info["place_px_error"] <= 1.5, info
+        if step % 10 == 9:
+            _, info = policy.forward(batch)
+            if info["pick_px_error"] <= 1.0 and info["place_px_error"] <= 1.0:
+                break
+    assert before["pick_px_error"] > 5, before  # there was something to learn
+    assert info["pick_px_error"] <= 1.0, info
+    assert info["place_px_error"] <= 1.0, info
 
 
 def test_save_and_load_give_identical_actions(tmp_path, tiny_dataset):

@@ -32,7 +32,13 @@ from gym_deformable.camera import (
     render_top_down,
 )
 from gym_deformable.objects import BEAD_FRICTION, BeadChain
-from gym_deformable.robot import FreeSuction, SuctionArm, settle
+from gym_deformable.robot import (
+    CRUMPLE_SETTLE_STEPS,
+    SETTLE_MAX_STEPS,
+    FreeSuction,
+    SuctionArm,
+    settle,
+)
 from gym_deformable.state import ENV_STATE_DIM, pack_environment_state
 from gym_deformable.tasks import (
     BEAD_SPACING,
@@ -173,9 +179,11 @@ class DeformableEnv(gym.Env):
         settle(self.client, self.chain)
 
     def _crumple(self, n: int) -> None:
-        for _ in range(n):
+        """``n`` random pick-places; only the last one waits for the chain to settle fully."""
+        for k in range(n):
             i, target = random_perturbation(self.np_random, self.chain.xy())
-            self.free_suction.move_bead(self.chain, i, target)
+            steps = SETTLE_MAX_STEPS if k == n - 1 else CRUMPLE_SETTLE_STEPS
+            self.free_suction.move_bead(self.chain, i, target, settle_steps=steps)
 
     def _render_rgb(self) -> np.ndarray:
         rgb, _, _ = render_top_down(self.client, self.image_size)

@@ -45,8 +45,14 @@ REACH_TOLERANCE: float = 0.004
 """A tip target the IK misses by more than this (metres) counts as unreachable."""
 SUCTION_MAX_FORCE: float = 100.0
 CARRY_SOLVER_ITERATIONS: int = 60
-"""Solver iterations while a bead is held (lift, carry, lower): a dragged ring stretched its
-constraints up to 3.2 mm with the world's 30; settling uses the world's setting again."""
+"""Solver iterations while a ring bead is held (lift, carry, lower): a dragged ring (a closed
+loop of constraints) stretched them up to 3.2 mm with the world's 30. The open rope stays at
+1.3 mm with 30 and keeps them (its oracle episodes are unchanged); settling always uses the
+world's setting."""
+CRUMPLE_LIFT_STEP: float = 0.004
+"""Lift / lower speed (metres per 240 Hz step) of the arm-less crumpling suction."""
+CRUMPLE_SETTLE_STEPS: int = 20
+"""Settling cap between two crumpling moves (the last move of a crumple settles fully)."""
 _DOWN = p.getQuaternionFromEuler([np.pi, 0.0, 0.0])
 
 
@@ -230,16 +236,18 @@ class SuctionArm:
         reachable = True
         base_iterations = p.getPhysicsEngineParameters(physicsClientId=self.client)[
             "numSolverIterations"]
-        p.setPhysicsEngineParameter(
-            numSolverIterations=CARRY_SOLVER_ITERATIONS, physicsClientId=self.client)
+        if chain.is_ring:
+            p.setPhysicsEngineParameter(
+                numSolverIterations=CARRY_SOLVER_ITERATIONS, physicsClientId=self.client)
         for target, step in ((lifted, LIFT_STEP), (carried, MOVE_STEP), (lowered, LIFT_STEP)):
             start = self.tip_position()
             for wp in _segment(start, target, step):
                 if self.move_tip(wp) > REACH_TOLERANCE:
                     reachable = False
                 p.stepSimulation(physicsClientId=self.client)
-        p.setPhysicsEngineParameter(
-            numSolverIterations=base_iterations, physicsClientId=self.client)
+        if chain.is_ring:
+            p.setPhysicsEngineParameter(
+                numSolverIterations=base_iterations, physicsClientId=self.client)
         self.release()
         self.go_home()
         settle(self.client, chain)
@@ -257,8 +265,9 @@ class FreeSuction:
         p.setCollisionFilterGroupMask(self.body, -1, 0, 0, physicsClientId=client)
 
     def move_bead(self, chain: BeadChain, index: int, target_xy: np.ndarray,
-                  move_step: float = 3 * MOVE_STEP) -> None:
-        """Lift bead ``index`` 2 cm, carry it to ``target_xy``, lower, release, settle."""
+                  move_step: float = 3 * MOVE_STEP, settle_steps: int = 40) -> None:
+        """Lift bead ``index`` 2 cm, carry it to ``target_xy``, lower, release and settle for
+        at most ``settle_steps`` (a crumpling move followed by another may settle less)."""
         start = chain.positions()[index]
         p.resetBasePositionAndOrientation(
             self.body, start.tolist(), [0, 0, 0, 1], physicsClientId=self.client
@@ -272,7 +281,7 @@ class FreeSuction:
         carried = np.array([target_xy[0], target_xy[1], lifted[2]])
         lowered = np.array([target_xy[0], target_xy[1], start[2]])
         pos = start
-        fast = 2 * LIFT_STEP
+        fast = CRUMPLE_LIFT_STEP
         for target, step in ((lifted, fast), (carried, move_step), (lowered, fast)):
             for wp in _segment(pos, target, step):
                 p.resetBasePositionAndOrientation(
@@ -284,4 +293,4 @@ class FreeSuction:
         p.resetBasePositionAndOrientation(
             self.body, [0, 0, -1], [0, 0, 0, 1], physicsClientId=self.client
         )
-        settle(self.client, chain, max_steps=40)
+        settle(self.client, chain, max_steps=settle_steps)
