@@ -103,6 +103,29 @@ def _cmd_episodes(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_merge(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "merge",
+        help="merge datasets generated as shards (--task-range) of one plan",
+        description=(
+            "Merge shard datasets made by `generate --task-range` with the same --seed and "
+            "--tasks-per-object, using LeRobot's aggregate_datasets, and carry the object / split "
+            "bookkeeping along."
+        ),
+    )
+    p.add_argument("shards", nargs="+", type=Path, help="shard dataset folders, in task order")
+    p.add_argument("--root", type=Path, required=True, help="new folder for the merged dataset")
+    p.add_argument("--repo-id", default=DEFAULT_REPO_ID, help="repo id of the merged dataset")
+
+
+def _cmd_merge(args: argparse.Namespace) -> int:
+    from lerobot_graph_transporter.demonstrations.generate import merge
+
+    _check_repo_id(args.repo_id)
+    print(merge(args.shards, args.root, args.repo_id).summary())
+    return 0
+
+
 def _add_export_detector(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "export-detector",
@@ -145,6 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_generate(sub)
     _add_episodes(sub)
+    _add_merge(sub)
     _add_export_detector(sub)
     from lerobot_graph_transporter.evaluation import commands as eval_commands
 
@@ -152,7 +176,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-COMMANDS = {"generate": _cmd_generate, "episodes": _cmd_episodes, "export-detector": _cmd_export_detector}
+COMMANDS = {
+    "generate": _cmd_generate,
+    "episodes": _cmd_episodes,
+    "merge": _cmd_merge,
+    "export-detector": _cmd_export_detector,
+}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -232,3 +232,22 @@ def test_plan_stored_beside_staging_is_checked(tmp_path):
     GenerationPlan(tasks_per_object=2, seed=1).save(staging_dir(root) / "plan.json")
     with pytest.raises(ValueError, match="different settings"):
         generate(root, TINY_REPO_ID, GenerationPlan(tasks_per_object=2, seed=2), progress=False)
+
+
+def test_shards_merge_with_lerobots_aggregation(tmp_path, tiny_plan, tiny_dataset):
+    a, b = tmp_path / "shard0", tmp_path / "shard1"
+    generate(a, TINY_REPO_ID, tiny_plan, workers=1, task_range="0:2", progress=False)
+    generate(b, TINY_REPO_ID, tiny_plan, workers=1, task_range="2:6", progress=False)
+    merged = tmp_path / "merged"
+    assert cli_main(["merge", str(a), str(b), "--root", str(merged), "--repo-id", "test/merged"]) == 0
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds, whole = LeRobotDataset("test/merged", root=merged), _load(tiny_dataset)
+    assert ds.num_episodes == 6 and len(ds) == len(whole)
+    for i in range(len(ds)):
+        assert torch.equal(ds[i]["action"], whole[i]["action"])
+    assert episodes_of(merged, "train") == episodes_of(tiny_dataset, "train")
+    with pytest.raises(ValueError, match="overlap"):
+        from lerobot_graph_transporter.demonstrations.generate import merge
+
+        merge([a, a], tmp_path / "again", "test/again")

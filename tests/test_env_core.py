@@ -181,3 +181,15 @@ def test_lerobot_rollout_marker_is_accepted_but_typos_are_not(rope_env: Deformab
     assert "is_success" in info
     with pytest.raises(ValueError, match="unknown reset options"):
         rope_env.reset(seed=3, options={"goal_xyz": None})
+
+
+def test_carry_solver_iterations_are_restored(ring_env: DeformableEnv) -> None:
+    import pybullet as p
+    from gym_deformable.env import SOLVER_ITERATIONS
+
+    ring_env.reset(seed=7)
+    _, _, _, _, info = ring_env.step(ring_env.oracle_action())
+    assert info["pick_succeeded"]
+    params = p.getPhysicsEngineParameters(physicsClientId=ring_env.client)
+    assert params["numSolverIterations"] == SOLVER_ITERATIONS  # raised only while carrying
+    assert ring_env.constraint_errors().max() < 0.003

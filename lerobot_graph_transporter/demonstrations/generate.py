@@ -380,3 +380,47 @@ def write_sequence_length_figure(root: Path, lengths: dict[str, list[int]]) -> P
     lines += ["", "The paper: lengths mostly from 4 to 19 actions (its Fig. 5)."]
     (Path(root) / "sequence_lengths.md").write_text("\n".join(lines) + "\n")
     return png
+
+
+def merge(shards: list[Path], root: Path, repo_id: str) -> GenerationReport:
+    """Merge shards of one plan (``--task-range`` runs) with LeRobot's ``aggregate_datasets``,
+    carrying our per-episode bookkeeping along (episodes keep the shards' order)."""
+    from lerobot.datasets.aggregate import aggregate_datasets
+
+    if len(shards) < 2:
+        raise ValueError("merge needs at least two shard folders")
+    root = Path(root)
+    if root.exists():
+        raise ValueError(f"--root {root} exists; merge writes a new dataset")
+    sidecars = [load_sidecar(Path(s)) for s in shards]
+    plans = {json.dumps(s["plan"], sort_keys=True) for s in sidecars}
+    if len(plans) != 1:
+        raise ValueError("the shards were generated with different plans (seed / tasks per object)")
+    ranges = sorted(tuple(s["task_range"]) for s in sidecars)
+    for (_, end), (start, _) in zip(ranges, ranges[1:], strict=False):
+        if start < end:
+            raise ValueError(f"shards overlap in task indices: {ranges}")
+    aggregate_datasets(
+        [f"local/{Path(s).name}" for s in shards],
+        repo_id,
+        roots=[Path(s) for s in shards],
+        aggr_root=root,
+    )
+    episodes: list[dict] = []
+    for sidecar in sidecars:
+        for e in sidecar["episodes"]:
+            episodes.append({**e, "episode_index": len(episodes)})
+    merged = {
+        "plan": sidecars[0]["plan"],
+        "task_range": [ranges[0][0], ranges[-1][1]],
+        "shards": [str(s) for s in shards],
+        "skipped": sum(s["skipped"] for s in sidecars),
+        "dropped": sum(s["dropped"] for s in sidecars),
+        "lost_slots": sum(s.get("lost_slots", 0) for s in sidecars),
+        "episodes": episodes,
+    }
+    (root / SIDECAR).write_text(json.dumps(merged, indent=1))
+    report = GenerationReport(root=root, n_tasks=sum(len(s["episodes"]) for s in sidecars))
+    _fill_report(report, merged)
+    write_sequence_length_figure(root, report.lengths)
+    return report
