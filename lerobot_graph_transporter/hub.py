@@ -211,7 +211,9 @@ def push_dataset(root: Path, repo_id: str, private: bool = False) -> str:
     """Publish a generated dataset through LeRobot's own ``push_to_hub``, with our card text."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    dataset = LeRobotDataset(repo_id, root=root)
+    from lerobot_graph_transporter.demonstrations.generate import VIDEO_BACKEND
+
+    dataset = LeRobotDataset(repo_id, root=root, video_backend=VIDEO_BACKEND)
     dataset.push_to_hub(
         private=private,
         tags=["graph-transporter", "deformable", "rope", "pybullet"],

@@ -40,6 +40,9 @@ from lerobot_graph_transporter.demonstrations.plan import (
 )
 
 SIDECAR = "meta/graph_transporter.json"
+# Our datasets hold image features, never videos; naming the decoder spares LeRobot a probe of
+# torchcodec (which fails loudly on machines without FFmpeg libraries).
+VIDEO_BACKEND = "pyav"
 FPS = 2  # one frame per pick-and-place; matches the env's render_fps
 
 
@@ -260,6 +263,7 @@ def _assemble(
         robot_type="xarm6_suction",
         use_videos=False,
         image_writer_threads=2,
+        video_backend=VIDEO_BACKEND,
     )
     episodes, skipped, dropped, lost = [], 0, 0, 0
     selected = list(selected)

@@ -78,13 +78,13 @@ def keypoints_and_heatmaps(
     from gym_deformable import camera
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from lerobot_graph_transporter.demonstrations.generate import episodes_of
+    from lerobot_graph_transporter.demonstrations.generate import VIDEO_BACKEND, episodes_of
     from lerobot_graph_transporter.evaluation.imitation import load_policy
 
     plt = _plt()
     policy, preprocessor = load_policy(checkpoint, device)
     test = episodes_of(root, "test") or episodes_of(root)
-    dataset = LeRobotDataset(repo_id, root=root, episodes=test[:n])
+    dataset = LeRobotDataset(repo_id, root=root, episodes=test[:n], video_backend=VIDEO_BACKEND)
     items = [dataset[int(i)] for i in np.linspace(0, len(dataset) - 1, min(n, len(dataset))).astype(int)]
     batch = preprocessor(torch.utils.data.default_collate(items))
     pick_p, place_p, pick_rc, place_rc = policy.heatmaps(batch)

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 from gym_deformable import camera
 
-from lerobot_graph_transporter.demonstrations.generate import load_sidecar
+from lerobot_graph_transporter.demonstrations.generate import VIDEO_BACKEND, load_sidecar
 from lerobot_graph_transporter.evaluation.metrics import imitation_error
 
 
@@ -48,7 +48,9 @@ def evaluate_imitation(
     if not episode_object:
         raise ValueError(f"{root} has no episodes in split {split!r}")
     policy, preprocessor = load_policy(policy_path, device)
-    dataset = LeRobotDataset(repo_id, root=root, episodes=sorted(episode_object))
+    dataset = LeRobotDataset(
+        repo_id, root=root, episodes=sorted(episode_object), video_backend=VIDEO_BACKEND
+    )
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
     errors: dict[str, dict[str, list[np.ndarray]]] = {}
     for batch in tqdm(loader, desc=f"imitation error ({split})", disable=not progress):

@@ -100,6 +100,7 @@ def train(
             "--policy.push_to_hub=false",
             f"--dataset.repo_id={repo_id}",
             f"--dataset.root={dataset_root}",
+            "--dataset.video_backend=pyav",
             f"--dataset.episodes={json.dumps(episodes, separators=(',', ':'))}",
             f"--output_dir={train_dir}",
             f"--job_name={train_dir.name}",

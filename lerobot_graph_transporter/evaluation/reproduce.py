@@ -39,6 +39,7 @@ class Preset:
     batch_size: int
     eval_episodes: int
     workers: int = 2
+    eval_batch_size: int = 2  # lerobot-eval runs this many envs in parallel processes
     seed: int = 0
     eval_seed: int = 100_000
 
@@ -144,6 +145,7 @@ def reproduce(
                 task,
                 preset.eval_episodes,
                 seed=preset.eval_seed,
+                batch_size=preset.eval_batch_size,
                 device=device,
                 echo=progress,
             )
