@@ -247,9 +247,11 @@ def _assemble(
     progress: bool,
 ) -> None:
     """Write the LeRobotDataset from the per-task files into a temp folder, then rename it."""
+    import datasets
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm.auto import tqdm
 
+    datasets.disable_progress_bars()  # one "Map" bar per episode would bury ours
     partial = root.with_name(root.name + ".partial")
     if partial.exists():
         shutil.rmtree(partial)
