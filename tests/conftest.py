@@ -17,6 +17,17 @@ os.environ.setdefault("WANDB_MODE", "disabled")
 TINY_REPO_ID = "test/tiny_graph_transporter"
 
 
+@pytest.fixture
+def one_thread():
+    """Tiny nets gain nothing from threads, and spinning threads crawl on a shared CPU."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="session")
 def tiny_plan():
     from lerobot_graph_transporter.demonstrations.plan import GenerationPlan

@@ -5,14 +5,7 @@ import torch
 
 from lerobot_graph_transporter.model.fcn import FCN
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny nets gain nothing from threads, and spinning threads crawl on a shared CPU."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.mark.parametrize(("size", "depth"), [(64, 3), (128, 3), (32, 2), (24, 3)])

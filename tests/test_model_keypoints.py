@@ -13,14 +13,7 @@ from lerobot_graph_transporter.model.keypoints import (
     spatial_softmax_keypoints,
 )
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny nets gain nothing from threads, and spinning threads crawl on a shared CPU."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def test_pixel_centers_grid_sample_convention():
