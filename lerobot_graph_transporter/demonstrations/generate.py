@@ -215,10 +215,9 @@ def generate(
         bar.set_postfix(
             actions=actions,
             act_per_s=f"{actions / max(time.perf_counter() - start, 1e-9):.1f}",
-            dropped=statuses[STATUS_DROPPED],
+            lost=statuses[STATUS_DROPPED],
         )
     bar.close()
-    report.seconds = time.perf_counter() - start
     _assemble(root, repo_id, plan, selected, staging, progress)
     _fill_report(report, json.loads((root / SIDECAR).read_text()))
     report.seconds = time.perf_counter() - start

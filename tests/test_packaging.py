@@ -1,0 +1,48 @@
+"""Packaging: every package folder is installed, and the scripts the README names exist."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_every_package_folder_is_listed_in_pyproject():
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    listed = set(config["packages"])
+    mapped = {folder: name for name, folder in config["package-dir"].items()}
+    found = set()
+    for init in list((ROOT / "lerobot_graph_transporter").rglob("__init__.py")) + list(
+        (ROOT / "envs").rglob("__init__.py")
+    ):
+        folder = init.parent.relative_to(ROOT).as_posix()
+        if folder in mapped:
+            found.add(mapped[folder])
+        elif folder.startswith("envs/"):
+            found.add(folder.removeprefix("envs/").replace("/", "."))
+        else:
+            found.add(folder.replace("/", "."))
+    assert found == listed
+
+
+def test_console_script_and_readme_commands():
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    assert config["project"]["scripts"]["graph-transporter"] == "lerobot_graph_transporter.cli:main"
+    assert config["project"]["name"].startswith("lerobot_policy_")
+    readme = (ROOT / "README.md").read_text()
+    assert "bash scripts/bootstrap.sh demo" in readme and "bash scripts/bootstrap.sh test" in readme
+    assert "scripts/bootstrap.sh test" in (ROOT / ".ci" / "run").read_text()
+
+
+def test_cli_help_lists_every_command(capsys):
+    import pytest
+
+    from lerobot_graph_transporter.cli import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--help"])
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    for command in ("generate", "episodes", "merge", "export-detector", "imitation", "reproduce", "demo"):
+        assert command in out
