@@ -154,13 +154,14 @@ def test_summarize_eval_counts_actions_from_rewards():
 
 def test_learning_curve_parses_lerobot_train_logs(tmp_path):
     log = tmp_path / "train.log"
+    line = "INFO 2026 lerobot_train.py:641 step:{} smpl:4K ep:40 epch:0.50 loss:{} grdn:3.2 lr:1.0e-04 "
     log.write_text(
-        "INFO 2026 lerobot_train.py:641 step:50 smpl:400 ep:40 epch:0.50 loss:8.123 grdn:3.2 lr:1.0e-04 "
-        "updt_s:1.2 data_s:0.01 pick_loss:4.0 place_loss:4.1 pick_px_error:20.5\n"
-        "noise line\n"
-        "INFO 2026 lerobot_train.py:641 step:1K smpl:8K ep:800 epch:10 loss:1.5 grdn:1.0 lr:2.0e-04\n"
+        line.format("500", "8.123") + "updt_s:1.2 data_s:0.01 pick_loss:4.0 pick_px_error:20.5\n"
+        "noise line\n" + line.format("1K", "2.0") + "\n" + line.format("2K", "1.5") + "\n"
     )
     pts = learning_curve(log)
-    assert [p["step"] for p in pts] == [50, 1000]
+    # LeRobot rounds 1500 to "2K": steps are counted on from the last exact one
+    assert [p["step"] for p in pts] == [500, 1000, 1500]
     assert pts[0]["loss"] == pytest.approx(8.123) and pts[0]["pick_px_error"] == pytest.approx(20.5)
+    assert pts[2]["loss"] == pytest.approx(1.5)
     assert learning_curve(tmp_path / "missing.log") == []

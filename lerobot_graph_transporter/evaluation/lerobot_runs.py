@@ -118,14 +118,24 @@ def train(
 
 def learning_curve(train_log: Path) -> list[dict[str, float]]:
     """Every logged step of a lerobot-train log: step, loss and our extra metrics."""
-    points = []
+    points: list[dict[str, float]] = []
     if not train_log.exists():
         return points
+    log_freq = None
     for line in train_log.read_text().splitlines():
         m = _STEP_RE.search(line)
         if not m:
             continue
-        point = {"step": _parse_big_number(m.group(1))}
+        text = m.group(1)
+        if text.isdigit():
+            step = float(text)
+            log_freq = log_freq or step
+        elif points and log_freq:
+            # LeRobot prints 1.5K steps as "2K": count on from the last exact step instead
+            step = points[-1]["step"] + log_freq
+        else:
+            step = _parse_big_number(text)
+        point = {"step": step}
         for key, value in _METRIC_RE.findall(line[m.start() :]):
             if key in ("step", "smpl", "ep"):
                 continue
