@@ -165,3 +165,15 @@ def test_learning_curve_parses_lerobot_train_logs(tmp_path):
     assert pts[0]["loss"] == pytest.approx(8.123) and pts[0]["pick_px_error"] == pytest.approx(20.5)
     assert pts[2]["loss"] == pytest.approx(1.5)
     assert learning_curve(tmp_path / "missing.log") == []
+
+
+def test_stage_times_accumulate_across_resumed_runs(tmp_path):
+    from lerobot_graph_transporter.evaluation.reproduce import StageTimes
+
+    times = StageTimes(tmp_path / "timings.json")
+    times.add("generate", 60.0)
+    times.add("train graph_transporter", 120.0)
+    again = StageTimes(tmp_path / "timings.json")  # a resumed run reads what the first one spent
+    again.add("train graph_transporter", 60.0)
+    assert again.seconds == {"generate": 60.0, "train graph_transporter": 180.0}
+    assert again.summary().startswith("4.0 min in all")

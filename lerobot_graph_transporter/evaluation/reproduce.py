@@ -82,6 +82,24 @@ def _machine() -> str:
     return f"{cpu}, {os.cpu_count()} cores, {gpu}, torch {torch.__version__}"
 
 
+class StageTimes:
+    """Seconds spent in each stage, kept in ``timings.json`` so a resumed run still reports the
+    whole time spent (each stage counts where it actually ran)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.seconds: dict[str, float] = json.loads(path.read_text()) if path.exists() else {}
+
+    def add(self, stage: str, seconds: float) -> None:
+        self.seconds[stage] = self.seconds.get(stage, 0.0) + seconds
+        self.path.write_text(json.dumps(self.seconds, indent=2))
+
+    def summary(self) -> str:
+        total = sum(self.seconds.values())
+        parts = ", ".join(f"{k} {v / 60:.1f} min" for k, v in self.seconds.items())
+        return f"{total / 60:.1f} min in all ({parts})"
+
+
 def reproduce(
     output_dir: Path,
     preset: Preset,
@@ -91,16 +109,19 @@ def reproduce(
     models: tuple[str, ...] = ("graph_transporter", "baseline"),
     progress: bool = True,
 ) -> dict:
-    start = time.perf_counter()
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     (output_dir / "preset.json").write_text(json.dumps({preset_name: asdict(preset)}, indent=2))
     root = output_dir / "dataset"
     repo_id = f"local/graph_transporter_{preset_name}"
 
+    times = StageTimes(output_dir / "timings.json")
     print(f"[1/5] demonstrations: {preset.tasks_per_object} tasks per object -> {root}", flush=True)
     plan = GenerationPlan(tasks_per_object=preset.tasks_per_object, seed=preset.seed)
+    t0 = time.perf_counter()
     report = generate(root, repo_id, plan, workers=preset.workers, progress=progress)
+    if not report.already_complete:
+        times.add("generate", time.perf_counter() - t0)
     print(report.summary(), flush=True)
     train_episodes = episodes_of(root, "train")
 
@@ -108,6 +129,8 @@ def reproduce(
     checkpoints: dict[str, Path] = {}
     for model in models:
         print(f"[2/5] training {model}: {preset.steps} steps, batch {preset.batch_size}", flush=True)
+        t0 = time.perf_counter()
+        already = lerobot_runs.trained_steps(output_dir / "train" / model) >= preset.steps
         checkpoints[model] = lerobot_runs.train(
             output_dir / "train" / model,
             root,
@@ -121,17 +144,21 @@ def reproduce(
             log_freq=max(preset.steps // 30, 1),
             echo=progress,
         )
+        if not already:
+            times.add(f"train {model}", time.perf_counter() - t0)
     for model in models:
         print(f"[3/5] imitation error of {model} on the test split", flush=True)
         cache = output_dir / "imitation" / f"{model}.json"
         if cache.exists():
             errors = json.loads(cache.read_text())
         else:
+            t0 = time.perf_counter()
             errors = evaluate_imitation(
                 checkpoints[model], root, repo_id, "test", device=device, progress=progress
             )
             cache.parent.mkdir(parents=True, exist_ok=True)
             cache.write_text(json.dumps(errors, indent=2))
+            times.add("imitation", time.perf_counter() - t0)
         ours[model] = {obj: dict(v) for obj, v in errors.items()}
     for model in models:
         for obj, task in ENV_TASKS.items():
@@ -139,6 +166,8 @@ def reproduce(
                 f"[4/5] lerobot-eval {model} on {task}: {preset.eval_episodes} held-out tasks",
                 flush=True,
             )
+            t0 = time.perf_counter()
+            done = (output_dir / "eval" / model / obj / "eval_info.json").exists()
             summary = lerobot_runs.evaluate(
                 output_dir / "eval" / model / obj,
                 checkpoints[model],
@@ -149,12 +178,13 @@ def reproduce(
                 device=device,
                 echo=progress,
             )
+            if not done:
+                times.add("lerobot-eval", time.perf_counter() - t0)
             ours.setdefault(model, {}).setdefault(obj, {}).update(summary)
 
     print("[5/5] results and figures", flush=True)
     figure_dir = results_dir / "figures"
     figure_paths = figures.make_all(output_dir, root, repo_id, checkpoints, ours, figure_dir, device)
-    wall = time.perf_counter() - start
     context = {
         "command": " ".join(["graph-transporter", *sys.argv[1:]])
         if sys.argv
@@ -164,7 +194,7 @@ def reproduce(
         "preset": preset_name,
         "steps": preset.steps,
         "batch_size": preset.batch_size,
-        "wall_time": f"{wall / 60:.1f} min (this invocation; resumed steps not counted)",
+        "wall_time": times.summary(),
         "figures": [str(p.relative_to(results_dir)) for p in figure_paths],
     }
     write_results(ours, context, results_dir)
