@@ -19,8 +19,12 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor
 
 from lerobot_graph_transporter.configuration_graph_transporter import GraphTransporterConfig
-from lerobot_graph_transporter.model.keypoints import KeypointDetector
-from lerobot_graph_transporter.model.transporter import GraphTransporterNet, pixel_cross_entropy
+from lerobot_graph_transporter.model.keypoints import KeypointDetector, pixels_to_keypoints
+from lerobot_graph_transporter.model.transporter import (
+    GraphTransporterNet,
+    argmax_rc,
+    pixel_cross_entropy,
+)
 
 
 def table_to_pixel_index(xy: Tensor, height: int, width: int) -> Tensor:
@@ -36,13 +40,6 @@ def pixel_index_to_table(rc: Tensor, image_size: int = camera.IMAGE_SIZE) -> Ten
     """Integer (row, col) -> metres at the pixel centre."""
     xy = camera.pixel_to_table(rc.detach().cpu().double().numpy() + 0.5, image_size=image_size)
     return torch.from_numpy(xy).float().to(rc.device)
-
-
-def pixels_to_normalized(rc: Tensor, height: int, width: int) -> Tensor:
-    """Float (row, col) pixels -> (x, y) in [-1, 1] (grid_sample convention, x along columns)."""
-    x = rc[..., 1] / width * 2 - 1
-    y = rc[..., 0] / height * 2 - 1
-    return torch.stack([x, y], dim=-1)
 
 
 def ground_truth_keypoints(
@@ -61,7 +58,7 @@ def ground_truth_keypoints(
         goal_out.append(camera.table_to_pixel(goal[idx], image_size=height))
     cur = torch.from_numpy(np.stack(cur_out)).float().to(env_state.device)
     goal = torch.from_numpy(np.stack(goal_out)).float().to(env_state.device)
-    return pixels_to_normalized(cur, height, width), pixels_to_normalized(goal, height, width)
+    return pixels_to_keypoints(cur, height, width), pixels_to_keypoints(goal, height, width)
 
 
 class GraphTransporterPolicy(PreTrainedPolicy):
@@ -277,7 +274,4 @@ class GraphTransporterPolicy(PreTrainedPolicy):
 
 
 def _argmax_error(logits: Tensor, target_rc: Tensor) -> float:
-    width = logits.shape[-1]
-    flat = logits.flatten(1).argmax(-1)
-    pred = torch.stack([flat // width, flat % width], dim=-1)
-    return (pred - target_rc).float().norm(dim=-1).mean().item()
+    return (argmax_rc(logits) - target_rc).float().norm(dim=-1).mean().item()
