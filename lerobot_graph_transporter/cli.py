@@ -1,6 +1,7 @@
-"""``graph-transporter``: the project's command line (generate, episodes, merge, imitation,
-reproduce, demo). Training and evaluation go through LeRobot's own ``lerobot-train`` and
-``lerobot-eval``; these commands prepare data for them and gather their results."""
+"""``graph-transporter``: the project's command line (generate, episodes, merge,
+pretrain-detector, export-detector, imitation, reproduce, demo). Training and evaluation go
+through LeRobot's own ``lerobot-train`` and ``lerobot-eval``; these commands prepare data for
+them and gather their results."""
 
 from __future__ import annotations
 
@@ -156,6 +157,57 @@ def _cmd_export_detector(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_pretrain_detector(sub: argparse._SubParsersAction) -> None:
+    from lerobot_graph_transporter.keypoint_pretraining import DetectorTraining
+
+    d = DetectorTraining()
+    p = sub.add_parser(
+        "pretrain-detector",
+        help="train the unsupervised keypoint detector alone, for --policy.detector_path",
+        description=(
+            "Train the Kulkarni-style keypoint detector on the train split of a dataset made by "
+            "`graph-transporter generate` (reconstructing each frame's successor), write it as "
+            ".safetensors plus a .json report (loss, keypoint coverage on the val split), and print "
+            "the lerobot-train flags that use it frozen. Interrupted runs resume."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--root", type=Path, default=DEFAULT_ROOT, help="dataset folder")
+    p.add_argument("--repo-id", default=DEFAULT_REPO_ID, help="dataset repo id (user/name)")
+    p.add_argument("--output", type=Path, required=True, help="the .safetensors file to write")
+    p.add_argument("--steps", type=int, default=d.steps, help="optimizer steps")
+    p.add_argument("--batch-size", type=int, default=d.batch_size, help="frame pairs per step")
+    p.add_argument("--lr", type=float, default=d.lr, help="Adam learning rate")
+    p.add_argument("--seed", type=int, default=d.seed, help="seed of weights and sampling")
+    p.add_argument("--num-keypoints", type=int, default=d.num_keypoints, help="keypoints (policy's too)")
+    p.add_argument("--width", type=int, default=d.width, help="channels (policy's detector_width)")
+    p.add_argument("--mask-std", type=float, default=d.mask_std, help="Gaussian std (policy's mask_std)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _cmd_pretrain_detector(args: argparse.Namespace) -> int:
+    from lerobot_graph_transporter.keypoint_pretraining import DetectorTraining, pretrain_detector
+
+    settings = DetectorTraining(
+        steps=args.steps,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        seed=args.seed,
+        num_keypoints=args.num_keypoints,
+        width=args.width,
+        mask_std=args.mask_std,
+    )
+    report = pretrain_detector(args.root, args.repo_id, args.output, settings, progress=not args.no_progress)
+    val = report["val"]
+    print(
+        f"wrote {args.output}: loss {report['final_loss']:.5f}, val bead coverage "
+        f"{val['bead_coverage']:.0%}, keypoint precision {val['keypoint_precision']:.0%}, "
+        f"{report['train_seconds'] / 60:.1f} min"
+    )
+    print("use it with: lerobot-train ... " + " ".join(report["policy_flags"]))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="graph-transporter",
@@ -170,6 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_episodes(sub)
     _add_merge(sub)
     _add_export_detector(sub)
+    _add_pretrain_detector(sub)
     from lerobot_graph_transporter.evaluation import commands as eval_commands
 
     eval_commands.add_parsers(sub)
@@ -181,6 +234,7 @@ COMMANDS = {
     "episodes": _cmd_episodes,
     "merge": _cmd_merge,
     "export-detector": _cmd_export_detector,
+    "pretrain-detector": _cmd_pretrain_detector,
 }
 
 

@@ -40,13 +40,20 @@ class GraphTransporterConfig(PreTrainedConfig):
         fcn_width: Channels of the first level of each of the three FCNs (16 keeps a training
             step at batch 8 under a second on 2 CPU cores; docs/benchmarks.md).
         fcn_depth: Down-sampling levels of each FCN; the image side must divide by 2**depth.
+            4 at 128 px lets every output pixel see the whole image (the pick compares
+            regions far apart) at the cost of depth 3 (docs/benchmarks.md).
         kernel_channels: Output channels of the query and key FCNs (the authors: 3).
         gcn_hidden: Width of both GCN layers (the authors: 64).
         detector_width: Channels of the keypoint detector's convolutions.
-        keypoint_loss_weight: Weight of the detector's next-frame reconstruction loss, which is
+        keypoint_loss_weight: Weight of the detector's next-frame reconstruction loss when it is
             trained in the same run as the policy; the policy sees detached keypoints.
+        detector_lr: Peak learning rate of the detector's own parameter group when it is trained
+            jointly (it follows the same schedule as ``optimizer_lr``). The detector needs a
+            larger rate than the policy (docs/benchmarks.md).
         train_detector: Set False to freeze the detector (e.g. after loading ``detector_path``).
-        detector_path: Optional ``.safetensors`` file with pretrained detector weights.
+        detector_path: Optional ``.safetensors`` file with pretrained detector weights, made by
+            ``graph-transporter pretrain-detector`` (the reproduction's default: pretrained,
+            then frozen) or ``graph-transporter export-detector``.
         optimizer_lr ... scheduler_*: Adam and a cosine schedule with warm-up.
     """
 
@@ -63,12 +70,13 @@ class GraphTransporterConfig(PreTrainedConfig):
     mask_std: float = 0.1
     crop_size: int = 32
     fcn_width: int = 16
-    fcn_depth: int = 3
+    fcn_depth: int = 4
     kernel_channels: int = 3
     gcn_hidden: int = 64
 
     detector_width: int = 32
     keypoint_loss_weight: float = 1.0
+    detector_lr: float = 1e-3
     train_detector: bool = True
     detector_path: str | None = None
 
@@ -117,6 +125,8 @@ class GraphTransporterConfig(PreTrainedConfig):
             raise ValueError(f"mask_std must be > 0, got {self.mask_std}")
         if self.keypoint_loss_weight < 0:
             raise ValueError(f"keypoint_loss_weight must be >= 0, got {self.keypoint_loss_weight}")
+        if not self.detector_lr > 0:
+            raise ValueError(f"detector_lr must be > 0, got {self.detector_lr}")
         if not self.optimizer_lr > 0:
             raise ValueError(f"optimizer_lr must be > 0, got {self.optimizer_lr}")
         if self.n_obs_steps != 1:

@@ -7,6 +7,7 @@ metres, both through ``gym_deformable.camera``, the one mapping the env, dataset
 
 from __future__ import annotations
 
+from contextvars import ContextVar
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +26,10 @@ from lerobot_graph_transporter.model.transporter import (
     argmax_rc,
     pixel_cross_entropy,
 )
+
+_LOADING_CHECKPOINT: ContextVar[bool] = ContextVar("graph_transporter_loading_checkpoint", default=False)
+"""True inside ``from_pretrained``: the checkpoint's own weights hold the detector, so
+``detector_path`` (kept in the config as provenance) need not exist where a checkpoint is loaded."""
 
 
 def table_to_pixel_index(xy: Tensor, height: int, width: int) -> Tensor:
@@ -90,15 +95,27 @@ class GraphTransporterPolicy(PreTrainedPolicy):
                 width=config.detector_width,
                 inv_std=1.0 / config.mask_std,
             )
-            if config.detector_path:
+            if config.detector_path and not _LOADING_CHECKPOINT.get():
                 self.load_detector(config.detector_path)
             if not config.train_detector:
                 self.detector.requires_grad_(False)
 
     # -- LeRobot API -------------------------------------------------------------------------
 
-    def get_optim_params(self) -> list[Tensor]:
-        return [p for p in self.parameters() if p.requires_grad]
+    def get_optim_params(self) -> list[dict]:
+        """Two Adam groups: the policy at ``optimizer_lr`` and a jointly trained detector at
+        ``detector_lr`` (LeRobot's scheduler scales both by the same factor)."""
+        detector = {id(p) for p in self.detector.parameters()} if self.detector is not None else set()
+        policy_params = [p for p in self.parameters() if p.requires_grad and id(p) not in detector]
+        groups = [{"params": policy_params}]
+        if self.detector is not None and self.config.train_detector:
+            groups.append(
+                {
+                    "params": [p for p in self.detector.parameters() if p.requires_grad],
+                    "lr": self.config.detector_lr,
+                }
+            )
+        return groups
 
     def reset(self) -> None:
         """No state is carried between steps: every action depends on the current images."""
@@ -185,7 +202,11 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         from lerobot_graph_transporter.hub import check_local_checkpoint
 
         check_local_checkpoint(pretrained_name_or_path, needs_config=kwargs.get("config") is None)
-        return super().from_pretrained(pretrained_name_or_path, *args, **kwargs)
+        token = _LOADING_CHECKPOINT.set(True)
+        try:
+            return super().from_pretrained(pretrained_name_or_path, *args, **kwargs)
+        finally:
+            _LOADING_CHECKPOINT.reset(token)
 
     # -- helpers -----------------------------------------------------------------------------
 

@@ -68,7 +68,7 @@ def measure(name: str, device: str, batch_size: int, steps: int, **overrides) ->
     torch.manual_seed(0)
     policy = make_policy(device, **overrides)
     params = sum(p.numel() for p in policy.parameters())
-    opt = torch.optim.Adam(policy.parameters(), lr=1e-4)
+    opt = policy.config.get_optimizer_preset().build(policy.get_optim_params())
     two = policy.config.observation_delta_indices is not None
     b = batch(batch_size, two, device)
     for i in range(steps + 2):  # 2 warm-up steps
@@ -117,6 +117,13 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     rows = [
         measure("Graph-Transporter (learned keypoints)", args.device, args.batch_size, args.steps),
+        measure(
+            "Graph-Transporter (pretrained detector, frozen)",
+            args.device,
+            args.batch_size,
+            args.steps,
+            train_detector=False,
+        ),
         measure(
             "Graph-Transporter (ground-truth keypoints)",
             args.device,

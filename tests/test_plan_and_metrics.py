@@ -177,3 +177,17 @@ def test_stage_times_accumulate_across_resumed_runs(tmp_path):
     again.add("train graph_transporter", 60.0)
     assert again.seconds == {"generate": 60.0, "train graph_transporter": 180.0}
     assert again.summary().startswith("4.0 min in all")
+
+
+def test_keypoint_coverage_on_hand_made_points():
+    from lerobot_graph_transporter.evaluation.metrics import keypoint_coverage
+
+    beads = np.array([[0.0, 0.0], [0.0, 10.0], [0.0, 20.0], [0.0, 30.0]])
+    on_two = np.array([[0.0, 1.0], [1.0, 20.0], [50.0, 50.0]])  # two on beads, one far away
+    coverage, precision = keypoint_coverage(on_two, beads, radius=2.0)
+    assert coverage == pytest.approx(0.5) and precision == pytest.approx(2 / 3)
+    assert keypoint_coverage(beads, beads, radius=0.1) == (1.0, 1.0)
+    with pytest.raises(ValueError):
+        keypoint_coverage(beads[:, :1], beads, radius=1.0)
+    with pytest.raises(ValueError):
+        keypoint_coverage(beads, beads, radius=0.0)

@@ -73,6 +73,7 @@ def test_plugin_is_found_by_lerobots_discovery():
         ({"mask_std": 0.0}, "mask_std"),
         ({"knn": 16}, "knn"),
         ({"optimizer_lr": -1.0}, "optimizer_lr"),
+        ({"detector_lr": 0.0}, "detector_lr"),
     ],
 )
 def test_invalid_config_values_are_rejected(kwargs, message):
@@ -91,6 +92,22 @@ def test_delta_indices_follow_the_keypoint_mode():
     assert small_config().observation_delta_indices == [0, 1]
     assert small_config(use_graph=False).observation_delta_indices is None
     assert small_config(keypoint_source="ground_truth").observation_delta_indices is None
+
+
+def test_a_jointly_trained_detector_gets_its_own_learning_rate():
+    from lerobot.optim.factory import make_optimizer_and_scheduler  # noqa: F401 (the path LeRobot uses)
+
+    policy = GraphTransporterPolicy(small_config(detector_lr=2e-3))
+    groups = policy.get_optim_params()
+    optimizer = policy.config.get_optimizer_preset().build(groups)
+    assert [g["lr"] for g in optimizer.param_groups] == [policy.config.optimizer_lr, 2e-3]
+    detector_ids = {id(p) for p in policy.detector.parameters()}
+    assert {id(p) for p in optimizer.param_groups[1]["params"]} == detector_ids
+    assert not detector_ids & {id(p) for p in optimizer.param_groups[0]["params"]}
+    assert sum(len(g["params"]) for g in groups) == len(list(policy.parameters()))
+    frozen = GraphTransporterPolicy(small_config(train_detector=False)).get_optim_params()
+    assert len(frozen) == 1
+    assert len(GraphTransporterPolicy(small_config(use_graph=False)).get_optim_params()) == 1
 
 
 def test_pixel_table_round_trip():

@@ -38,6 +38,7 @@ def _reproduce(args: argparse.Namespace, preset_name: str) -> int:
         batch_size=args.batch_size,
         eval_episodes=args.eval_episodes,
         workers=args.workers,
+        detector_steps=args.detector_steps,
     )
     output_dir = args.output_dir or DEFAULT_OUTPUT[preset_name]
     results_dir = args.results_dir or (Path("docs") if preset_name == "paper" else output_dir)
@@ -53,6 +54,7 @@ def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, default=None, help="training steps per model")
     p.add_argument("--batch-size", type=int, default=None, help="training batch size")
     p.add_argument("--eval-episodes", type=int, default=None, help="held-out tasks per object")
+    p.add_argument("--detector-steps", type=int, default=None, help="keypoint detector pretraining steps")
     p.add_argument("--workers", type=int, default=None, help="simulation processes for generation")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
 

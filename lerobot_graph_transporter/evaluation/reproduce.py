@@ -2,8 +2,9 @@
 
 Steps (each skipped when its output exists, so an interrupted run resumes):
 1. generate the demonstrations (or reuse them);
-2. train Graph-Transporter and the no-graph baseline with ``lerobot-train`` on the train split,
-   same steps, batch and seed;
+2. pretrain the keypoint detector alone (``keypoint_pretraining``), then train Graph-Transporter
+   with it frozen and the no-graph baseline with ``lerobot-train`` on the train split, same
+   steps, batch and seed;
 3. imitation error of both on the test split;
 4. success of both on held-out tasks with ``lerobot-eval``;
 5. ``results.md`` / ``results.json`` and figures.
@@ -24,6 +25,7 @@ from lerobot_graph_transporter.demonstrations.plan import GenerationPlan
 from lerobot_graph_transporter.evaluation import figures, lerobot_runs
 from lerobot_graph_transporter.evaluation.imitation import evaluate_imitation
 from lerobot_graph_transporter.evaluation.results import results_markdown, write_results
+from lerobot_graph_transporter.keypoint_pretraining import DetectorTraining, pretrain_detector
 
 MODEL_ARGS = {
     "graph_transporter": ["--policy.use_graph=true"],
@@ -38,6 +40,7 @@ class Preset:
     steps: int
     batch_size: int
     eval_episodes: int
+    detector_steps: int = 1500
     workers: int = 2
     eval_batch_size: int = 2  # lerobot-eval runs this many envs in parallel processes
     seed: int = 0
@@ -46,7 +49,7 @@ class Preset:
 
 PRESETS = {
     # The README's main command: a few dozen tasks and a short training, <= 15 min on 2 cores.
-    "demo": Preset(tasks_per_object=16, steps=150, batch_size=4, eval_episodes=4),
+    "demo": Preset(tasks_per_object=16, steps=150, batch_size=4, eval_episodes=4, detector_steps=300),
     # The paper's experiment: 1000 tasks, 100 held-out tasks per object.
     "paper": Preset(tasks_per_object=500, steps=6000, batch_size=8, eval_episodes=100),
 }
@@ -127,6 +130,23 @@ def reproduce(
 
     ours: dict = {}
     checkpoints: dict[str, Path] = {}
+    model_args = {m: list(MODEL_ARGS[m]) for m in models}
+    detector_report = None
+    if "graph_transporter" in models:
+        print(f"[2/5] keypoint detector: {preset.detector_steps} steps alone", flush=True)
+        detector_file = output_dir / "detector" / "detector.safetensors"
+        already = detector_file.exists()
+        t0 = time.perf_counter()
+        detector_report = pretrain_detector(
+            root,
+            repo_id,
+            detector_file,
+            DetectorTraining(steps=preset.detector_steps, seed=preset.seed),
+            progress=progress,
+        )
+        if not already:
+            times.add("pretrain detector", time.perf_counter() - t0)
+        model_args["graph_transporter"] += detector_report["policy_flags"]
     for model in models:
         print(f"[2/5] training {model}: {preset.steps} steps, batch {preset.batch_size}", flush=True)
         t0 = time.perf_counter()
@@ -139,7 +159,7 @@ def reproduce(
             steps=preset.steps,
             batch_size=preset.batch_size,
             seed=preset.seed,
-            policy_args=MODEL_ARGS[model],
+            policy_args=model_args[model],
             device=device,
             log_freq=max(preset.steps // 30, 1),
             echo=progress,
@@ -195,6 +215,7 @@ def reproduce(
         "steps": preset.steps,
         "batch_size": preset.batch_size,
         "wall_time": times.summary(),
+        "detector": ({"steps": preset.detector_steps, **detector_report["val"]} if detector_report else None),
         "figures": [str(p.relative_to(results_dir)) for p in figure_paths],
     }
     write_results(ours, context, results_dir)

@@ -61,6 +61,15 @@ def results_markdown(ours: dict, context: dict) -> str:
         f"Machine: {context.get('machine', '?')}  ",
         f"Preset: {context.get('preset', '?')}; training steps {context.get('steps', '?')} at batch "
         f"{context.get('batch_size', '?')}; wall time {context.get('wall_time', '?')}",
+    ]
+    detector = context.get("detector")
+    if detector:
+        lines.append(
+            f"Keypoint detector: pretrained alone for {detector['steps']} steps, then frozen; on the "
+            f"val split {100 * detector['bead_coverage']:.0f} % of beads lie within one mask std of a "
+            f"keypoint and {100 * detector['keypoint_precision']:.0f} % of keypoints on a bead."
+        )
+    lines += [
         "",
         "## Imitation error (the paper's Table I; lower is better, normalised by the image diagonal)",
         "",

@@ -1,0 +1,122 @@
+"""Pretraining the keypoint detector alone: output files, use by the policy, resume, CLI."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from conftest import TINY_REPO_ID
+from safetensors.torch import load_file
+
+from lerobot_graph_transporter import keypoint_pretraining as kpt
+from lerobot_graph_transporter.keypoint_pretraining import DetectorTraining, pretrain_detector
+
+SMALL = dict(steps=4, batch_size=2, width=8, checkpoint_every=2)
+
+
+def test_writes_weights_and_a_report_the_policy_can_use(tmp_path, tiny_dataset, one_thread):
+    from test_policy import _real_batch, small_config
+
+    from lerobot_graph_transporter.modeling_graph_transporter import GraphTransporterPolicy
+
+    out = tmp_path / "det.safetensors"
+    report = pretrain_detector(tiny_dataset, TINY_REPO_ID, out, DetectorTraining(**SMALL), progress=False)
+    saved = json.loads((tmp_path / "det.safetensors.json").read_text())
+    assert saved == json.loads(json.dumps(report))
+    assert 0.0 <= report["val"]["bead_coverage"] <= 1.0 and 0.0 <= report["val"]["keypoint_precision"] <= 1.0
+    assert report["loss_trace"][-1][0] == 4 and report["final_loss"] > 0
+    assert not (tmp_path / "det.safetensors.partial.pt").exists()
+
+    policy = GraphTransporterPolicy(
+        small_config(detector_width=8, detector_path=str(out), train_detector=False)
+    )
+    weights = load_file(str(out))
+    assert all(torch.equal(policy.detector.state_dict()[k], v) for k, v in weights.items())
+    assert not any(p.requires_grad for p in policy.detector.parameters())
+    assert policy.config.observation_delta_indices is None  # frozen: no next frame needed
+    batch = _real_batch(tiny_dataset, 2)
+    kp, _ = policy.keypoints(batch)
+    assert kp.shape == (2, 16, 2)
+
+    # A checkpoint carries the detector in its own weights: it loads (e.g. from the Hub) where
+    # the pretrained file does not exist, with identical actions.
+    policy.save_pretrained(tmp_path / "ckpt")
+    out.unlink()
+    loaded = GraphTransporterPolicy.from_pretrained(tmp_path / "ckpt")
+    assert loaded.config.detector_path == str(out)
+    assert torch.equal(policy.select_action(batch), loaded.select_action(batch))
+    with pytest.raises(FileNotFoundError, match="detector_path"):
+        GraphTransporterPolicy(loaded.config)  # but a new training run needs the file
+
+
+def test_resumes_to_the_same_weights_after_an_interruption(tmp_path, tiny_dataset, monkeypatch, one_thread):
+    settings = DetectorTraining(**SMALL)
+    straight = tmp_path / "straight.safetensors"
+    pretrain_detector(tiny_dataset, TINY_REPO_ID, straight, settings, progress=False)
+
+    resumed = tmp_path / "resumed.safetensors"
+    original = kpt.KeypointDetector.reconstruction_loss
+    calls = {"n": 0}
+
+    def dies_on_third_step(self, *args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(kpt.KeypointDetector, "reconstruction_loss", dies_on_third_step)
+    with pytest.raises(KeyboardInterrupt):
+        pretrain_detector(tiny_dataset, TINY_REPO_ID, resumed, settings, progress=False)
+    assert (tmp_path / "resumed.safetensors.partial.pt").exists() and not resumed.exists()
+    monkeypatch.setattr(kpt.KeypointDetector, "reconstruction_loss", original)
+    pretrain_detector(tiny_dataset, TINY_REPO_ID, resumed, settings, progress=False)
+
+    a, b = load_file(str(straight)), load_file(str(resumed))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+    # A partial state from other settings is refused rather than silently mixed in.
+    torch.save({"settings": {"steps": 1}}, tmp_path / "other.safetensors.partial.pt")
+    with pytest.raises(ValueError, match="other settings"):
+        pretrain_detector(
+            tiny_dataset, TINY_REPO_ID, tmp_path / "other.safetensors", settings, progress=False
+        )
+
+
+@pytest.mark.parametrize("kwargs", [{"steps": 0}, {"lr": 0.0}, {"mask_std": -1.0}, {"batch_size": 1.5}])
+def test_bad_settings_are_rejected(kwargs):
+    with pytest.raises(ValueError):
+        DetectorTraining(**kwargs)
+
+
+def test_bad_output_name_is_rejected(tmp_path, tiny_dataset):
+    with pytest.raises(ValueError, match="safetensors"):
+        pretrain_detector(tiny_dataset, TINY_REPO_ID, tmp_path / "det.pt", DetectorTraining(**SMALL))
+
+
+def test_command_line_prints_the_flags_to_train_with(tmp_path, tiny_dataset, capsys, one_thread):
+    from lerobot_graph_transporter.cli import main
+
+    out = tmp_path / "cli.safetensors"
+    code = main(
+        [
+            "pretrain-detector",
+            "--root",
+            str(tiny_dataset),
+            "--repo-id",
+            TINY_REPO_ID,
+            "--output",
+            str(out),
+            "--steps",
+            "2",
+            "--batch-size",
+            "2",
+            "--width",
+            "8",
+            "--no-progress",
+        ]
+    )
+    text = capsys.readouterr().out
+    assert code == 0 and out.exists()
+    assert f"--policy.detector_path={out}" in text and "--policy.detector_width=8" in text
+    assert main(["pretrain-detector", "--root", str(tiny_dataset), "--output", str(out), "--steps", "0"]) == 2
