@@ -284,7 +284,10 @@ class GraphTransporterPolicy(PreTrainedPolicy):
 
         path = Path(path)
         if not path.is_file():
-            raise FileNotFoundError(f"--policy.detector_path {path} does not exist")
+            raise FileNotFoundError(
+                f"--policy.detector_path {path} does not exist; make it with `graph-transporter "
+                f"pretrain-detector --root <dataset> --repo-id <id> --output {path}`"
+            )
         assert self.detector is not None
         missing, unexpected = self.detector.load_state_dict(load_file(str(path)), strict=False)
         if missing or unexpected:

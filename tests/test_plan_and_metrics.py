@@ -136,6 +136,12 @@ def test_results_writer(tmp_path):
     )
     assert math.isclose(results_json(_fake_results())["graph_transporter"]["ring"]["success_rate"], 0.5)
 
+    # The optional diagnostic row: our numbers, and n/a where the paper has none.
+    with_gt = {**_fake_results(), "ground_truth_keypoints": _fake_results()["graph_transporter"]}
+    md = results_markdown(with_gt, {})
+    assert "| Graph-Transporter, simulator keypoints (diagnostic) | paper | n/a | n/a | n/a | n/a |" in md
+    assert "| Graph-Transporter, simulator keypoints (diagnostic) | ours | 0.020 | 0.010 |" in md
+
 
 def test_summarize_eval_counts_actions_from_rewards():
     info = {

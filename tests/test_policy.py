@@ -208,3 +208,17 @@ def test_save_and_load_give_identical_actions(tmp_path, tiny_dataset):
     batch = _real_batch(tiny_dataset, 2)
     assert torch.equal(policy.select_action(batch), loaded.select_action(batch))
     assert loaded.config.fcn_width == 8 and loaded.config.use_graph
+
+
+@pytest.mark.parametrize("name", ["graph_transporter", "graph_transporter_pretrained_detector", "baseline"])
+def test_ready_configs_hold_valid_policy_settings(name):
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "configs" / f"{name}.json"
+    policy = json.loads(path.read_text())["policy"]
+    assert policy.pop("type") == "graph_transporter"
+    cfg = small_config(**{k: v for k, v in policy.items() if k not in ("fcn_width", "crop_size")})
+    assert cfg.use_graph == (name != "baseline")
+    if name == "graph_transporter_pretrained_detector":
+        assert not cfg.train_detector and cfg.observation_delta_indices is None

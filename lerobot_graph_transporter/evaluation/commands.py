@@ -42,7 +42,10 @@ def _reproduce(args: argparse.Namespace, preset_name: str) -> int:
     )
     output_dir = args.output_dir or DEFAULT_OUTPUT[preset_name]
     results_dir = args.results_dir or (Path("docs") if preset_name == "paper" else output_dir)
-    reproduce(output_dir, preset, preset_name, results_dir, device=args.device)
+    models = ("graph_transporter", "baseline")
+    if args.with_ground_truth_keypoints:
+        models += ("ground_truth_keypoints",)
+    reproduce(output_dir, preset, preset_name, results_dir, device=args.device, models=models)
     print(f"results written to {results_dir / 'results.md'} and {results_dir / 'results.json'}")
     return 0
 
@@ -57,6 +60,12 @@ def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--detector-steps", type=int, default=None, help="keypoint detector pretraining steps")
     p.add_argument("--workers", type=int, default=None, help="simulation processes for generation")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument(
+        "--with-ground-truth-keypoints",
+        action="store_true",
+        help="also train and evaluate the model on the simulator's bead positions (a diagnostic "
+        "upper bound for the keypoint detector; not in the paper)",
+    )
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:

@@ -30,6 +30,7 @@ from lerobot_graph_transporter.keypoint_pretraining import DetectorTraining, pre
 MODEL_ARGS = {
     "graph_transporter": ["--policy.use_graph=true"],
     "baseline": ["--policy.use_graph=false"],
+    "ground_truth_keypoints": ["--policy.use_graph=true", "--policy.keypoint_source=ground_truth"],
 }
 ENV_TASKS = {"rope": "Rope-v0", "ring": "RopeRing-v0"}
 

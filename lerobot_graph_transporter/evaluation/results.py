@@ -7,9 +7,14 @@ from pathlib import Path
 
 from lerobot_graph_transporter.evaluation.metrics import wilson_interval
 
-MODELS = ("graph_transporter", "baseline")
+MODELS = ("graph_transporter", "baseline", "ground_truth_keypoints")
 OBJECTS = ("rope", "ring")
-MODEL_TITLES = {"graph_transporter": "Graph-Transporter", "baseline": "Transporter without graph"}
+MODEL_TITLES = {
+    "graph_transporter": "Graph-Transporter",
+    "baseline": "Transporter without graph",
+    "ground_truth_keypoints": "Graph-Transporter, simulator keypoints (diagnostic)",
+}
+_NO_PAPER = {"e_pick": None, "e_place": None, "success_rate": None, "n_tasks": None}
 
 # The paper's Table I and success rates (Deng et al. 2023, arXiv 2302.10445).
 PAPER = {
@@ -21,6 +26,9 @@ PAPER = {
         "rope": {"e_pick": 0.051, "e_place": 0.036, "success_rate": None, "n_tasks": None},
         "ring": {"e_pick": 0.085, "e_place": 0.038, "success_rate": None, "n_tasks": None},
     },
+    # Not in the paper: the same model with the simulator's bead positions as keypoints, an upper
+    # bound that separates the keypoint detector's share of the error from the rest.
+    "ground_truth_keypoints": {"rope": dict(_NO_PAPER), "ring": dict(_NO_PAPER)},
 }
 
 
