@@ -119,6 +119,9 @@ def reproduce(
     root = output_dir / "dataset"
     repo_id = f"local/graph_transporter_{preset_name}"
 
+    # Read before anything is written: the figures and results below are tracked files, and
+    # writing them first would mark every run "-dirty".
+    commit = _git_commit()
     times = StageTimes(output_dir / "timings.json")
     print(f"[1/5] demonstrations: {preset.tasks_per_object} tasks per object -> {root}", flush=True)
     plan = GenerationPlan(tasks_per_object=preset.tasks_per_object, seed=preset.seed)
@@ -210,7 +213,7 @@ def reproduce(
         "command": " ".join(["graph-transporter", *sys.argv[1:]])
         if sys.argv
         else "graph-transporter reproduce",
-        "commit": _git_commit(),
+        "commit": commit,
         "machine": _machine(),
         "preset": preset_name,
         "steps": preset.steps,
