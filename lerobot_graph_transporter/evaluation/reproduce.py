@@ -33,6 +33,8 @@ MODEL_ARGS = {
     "ground_truth_keypoints": ["--policy.use_graph=true", "--policy.keypoint_source=ground_truth"],
 }
 ENV_TASKS = {"rope": "Rope-v0", "ring": "RopeRing-v0"}
+NOTES_FILE = "results_notes.md"
+"""Optional file beside results.md whose text becomes its "Notes" section."""
 
 
 @dataclass(frozen=True)
@@ -222,6 +224,9 @@ def reproduce(
         "detector": ({"steps": preset.detector_steps, **detector_report["val"]} if detector_report else None),
         "figures": [str(p.relative_to(results_dir)) for p in figure_paths],
     }
+    notes = results_dir / NOTES_FILE
+    if notes.exists():  # hand-written analysis of the run, kept across regenerations
+        context["notes"] = notes.read_text().strip()
     write_results(ours, context, results_dir)
     print(results_markdown(ours, context))
     return ours
