@@ -142,8 +142,7 @@ def _add_export_detector(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_export_detector(args: argparse.Namespace) -> int:
-    from safetensors.torch import save_file
-
+    from lerobot_graph_transporter.keypoint_pretraining import save_detector
     from lerobot_graph_transporter.modeling_graph_transporter import GraphTransporterPolicy
 
     policy = GraphTransporterPolicy.from_pretrained(args.policy_path)
@@ -151,8 +150,7 @@ def _cmd_export_detector(args: argparse.Namespace) -> int:
         raise ValueError(
             f"{args.policy_path} has no learned keypoint detector (use_graph=false or ground truth)"
         )
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    save_file({k: v.contiguous() for k, v in policy.detector.state_dict().items()}, str(args.output))
+    save_detector(policy.detector, args.output)
     print(f"wrote {args.output}")
     return 0
 

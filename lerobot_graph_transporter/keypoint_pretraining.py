@@ -115,6 +115,14 @@ def detector_coverage(
     return {"bead_coverage": float(np.mean(covered)), "keypoint_precision": float(np.mean(precise))}
 
 
+def save_detector(detector: KeypointDetector, path: Path) -> None:
+    """The ``.safetensors`` file ``--policy.detector_path`` reads."""
+    from safetensors.torch import save_file
+
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    save_file({k: v.contiguous() for k, v in detector.state_dict().items()}, str(path))
+
+
 def _state_path(output: Path) -> Path:
     return output.with_name(output.name + ".partial.pt")
 
@@ -129,7 +137,6 @@ def pretrain_detector(
     """Train a ``KeypointDetector`` on the train split; write ``output`` (.safetensors) and
     ``output`` + ``.json`` (settings, loss, coverage on the val split). Resumable: a partial
     state is saved every ``checkpoint_every`` steps and picked up by the same call."""
-    from safetensors.torch import save_file
     from tqdm.auto import tqdm
 
     root, output = Path(root), Path(output)
@@ -196,7 +203,7 @@ def pretrain_detector(
 
     val_episodes = episodes_of(root, "val") or episodes_of(root, "train")
     quality = detector_coverage(detector, load_frames(root, repo_id, val_episodes, progress))
-    save_file({k: v.contiguous() for k, v in detector.state_dict().items()}, str(output))
+    save_detector(detector, output)
     report = {
         "settings": asdict(settings),
         "dataset": {"root": str(root), "repo_id": repo_id, "train_pairs": int(len(train.source))},

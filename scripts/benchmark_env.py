@@ -102,7 +102,22 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0, help="first task seed")
     parser.add_argument("--stability-actions", type=int, default=1000,
                         help="random actions in the stability check (default 1000)")
+    parser.add_argument("--bead-friction", type=float, default=None,
+                        help="probe: override the bead/table lateral friction (default: the env's)")
+    parser.add_argument("--lift-height", type=float, default=None,
+                        help="probe: override the carry lift height in metres (default: the env's)")
     args = parser.parse_args()
+    # Probes of the physics constants (docs/benchmarks.md section 1). The world is rebuilt from
+    # these module constants on every reset, so overriding them here reaches every episode.
+    if args.bead_friction is not None:
+        import gym_deformable.env as env_module
+        import gym_deformable.objects as objects_module
+
+        objects_module.BEAD_FRICTION = env_module.BEAD_FRICTION = args.bead_friction
+    if args.lift_height is not None:
+        import gym_deformable.robot as robot_module
+
+        robot_module.LIFT_HEIGHT = args.lift_height
     objects = ["rope", "ring"] if args.object == "both" else [args.object]
     lines = ["## gym_deformable benchmark", "",
              f"`python scripts/benchmark_env.py --tasks {args.tasks} --object {args.object} "

@@ -95,8 +95,6 @@ def test_delta_indices_follow_the_keypoint_mode():
 
 
 def test_a_jointly_trained_detector_gets_its_own_learning_rate():
-    from lerobot.optim.factory import make_optimizer_and_scheduler  # noqa: F401 (the path LeRobot uses)
-
     policy = GraphTransporterPolicy(small_config(detector_lr=2e-3))
     groups = policy.get_optim_params()
     optimizer = policy.config.get_optimizer_preset().build(groups)
