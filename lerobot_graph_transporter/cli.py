@@ -1,5 +1,5 @@
 """``graph-transporter``: the project's command line (generate, episodes, merge,
-pretrain-detector, export-detector, imitation, reproduce, demo). Training and evaluation go
+pretrain-detector, export-detector, imitation, evaluate, reproduce, demo). Training and evaluation go
 through LeRobot's own ``lerobot-train`` and ``lerobot-eval``; these commands prepare data for
 them and gather their results."""
 

@@ -32,6 +32,10 @@ class GraphTransporterConfig(PreTrainedConfig):
             upper bound for diagnosis, unavailable on a real robot).
         num_keypoints: Graph vertices per image (the paper uses 16).
         knn: Each vertex is joined to this many nearest vertices (the paper: 2).
+        pick_relative_graph: Not in the paper (default False). Each graph vertex also gets its
+            offset from the pick point, so the place-kernel offset K_g - K_t depends on which
+            part of the object is picked; the paper's offset is the same for every pick, which
+            leaves a straight rope's two ends interchangeable (docs/design.md).
         mask_std: Standard deviation of the Gaussian masks M_t and M_g, in the [-1, 1]
             normalised image frame (the authors' code: inverse std 10, i.e. 0.1).
         crop_size: Side of the query crop and of the place kernel, in pixels. The paper's 64 px
@@ -67,6 +71,7 @@ class GraphTransporterConfig(PreTrainedConfig):
     keypoint_source: str = "learned"
     num_keypoints: int = 16
     knn: int = 2
+    pick_relative_graph: bool = False
     mask_std: float = 0.1
     crop_size: int = 32
     fcn_width: int = 16

@@ -86,6 +86,8 @@ class GraphTransporterPolicy(PreTrainedPolicy):
             gcn_hidden=config.gcn_hidden,
             mask_inv_std=1.0 / config.mask_std,
             use_graph=config.use_graph,
+            knn=config.knn,
+            pick_relative_graph=config.pick_relative_graph,
         )
         self.detector: KeypointDetector | None = None
         if config.use_graph and config.keypoint_source == "learned":

@@ -131,3 +131,34 @@ def test_detector_export_and_reload(trained, tmp_path):
     config.detector_path = str(tmp_path / "missing.safetensors")
     with pytest.raises(FileNotFoundError, match="detector_path"):
         GraphTransporterPolicy(config)
+
+
+def test_evaluate_command_measures_both_objects_and_resumes(trained, tiny_dataset, tmp_path, capsys):
+    from lerobot_graph_transporter.cli import main as cli_main
+
+    ckpt = trained / "checkpoints" / "last" / "pretrained_model"
+    args = [
+        "evaluate",
+        f"--policy.path={ckpt}",
+        f"--dataset.root={tiny_dataset}",
+        f"--dataset.repo_id={TINY_REPO_ID}",
+        f"--output-dir={tmp_path / 'evaluate'}",
+        "--eval-episodes=1",
+        "--eval-batch-size=1",
+    ]
+    assert cli_main(args) == 0
+    summary = json.loads((tmp_path / "evaluate" / "summary.json").read_text())
+    for obj in ("rope", "ring"):
+        assert summary[obj]["n_tasks"] == 1 and 0 <= summary[obj]["e_pick"] <= 1
+        assert 1 <= summary[obj]["episode_actions"][0] <= 20
+    assert "| rope |" in capsys.readouterr().out
+    # a second run reuses what was measured: a planted imitation value comes back unchanged
+    cache = tmp_path / "evaluate" / "imitation_test.json"
+    planted = json.loads(cache.read_text())
+    planted["rope"]["e_pick"] = 0.5
+    cache.write_text(json.dumps(planted))
+    assert cli_main(args) == 0
+    assert json.loads((tmp_path / "evaluate" / "summary.json").read_text())["rope"]["e_pick"] == 0.5
+    # asking for more episodes than were run is refused instead of silently reusing them
+    assert cli_main([*args[:-2], "--eval-episodes=2", "--eval-batch-size=1"]) == 2
+    assert "holds 1 episodes, not 2" in capsys.readouterr().err

@@ -89,3 +89,13 @@ def test_graph_encoder_shape_and_grad():
     assert torch.count_nonzero(out) == 0  # zero-initialised dense layer
     out.sum().backward()
     assert enc.dense.weight.grad.abs().sum() > 0
+
+
+def test_graph_encoder_extra_vertex_features():
+    enc = GraphEncoder(num_keypoints=4, hidden=8, kernel_channels=2, crop_size=6, vertex_features=4)
+    points = torch.rand(3, 4, 4)
+    assert enc(points).shape == (3, 2, 6, 6)
+    with pytest.raises(ValueError, match="vertices"):
+        enc(points[..., :2])
+    with pytest.raises(ValueError, match="vertex_features"):
+        GraphEncoder(num_keypoints=4, vertex_features=1)

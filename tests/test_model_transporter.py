@@ -171,6 +171,46 @@ def test_place_kernel_arithmetic():
     assert torch.allclose(place, direct, atol=1e-6)
 
 
+def _randomise_encoders(net):
+    with torch.no_grad():  # nonzero graph offsets (the dense layers start at zero)
+        for enc in (net.encoder_t, net.encoder_g):
+            enc.dense.weight.normal_(0, 0.1)
+            enc.dense.bias.normal_(0, 0.1)
+
+
+def test_pick_relative_graph_kernel_depends_on_pick():
+    net = _small(pick_relative_graph=True)
+    _randomise_encoders(net)
+    cur, goal, kpc, kpg, _ = _inputs(1)
+    _, query, _ = net.feature_maps(cur, goal)
+    zero_query = torch.zeros_like(query)  # leave only the graph offset in the kernel
+    a = net.place_kernel(zero_query, torch.tensor([[4, 4]]), kpc, kpg)
+    b = net.place_kernel(zero_query, torch.tensor([[25, 20]]), kpc, kpg)
+    assert not torch.allclose(a, b)
+    # the vertices are (x, y, x - x_pick, y - y_pick) with the pick pixel's centre in [-1, 1]
+    pick_xy = pixels_to_keypoints(torch.tensor([[[25.5, 20.5]]]), 32, 32)
+    expected = net.encoder_g(torch.cat([kpg, kpg - pick_xy], -1)) - net.encoder_t(
+        torch.cat([kpc, kpc - pick_xy], -1)
+    )
+    assert torch.allclose(b, expected)
+
+
+def test_paper_graph_offset_is_the_same_for_every_pick():
+    net = _small()
+    _randomise_encoders(net)
+    cur, goal, kpc, kpg, _ = _inputs(1)
+    _, query, _ = net.feature_maps(cur, goal)
+    zero_query = torch.zeros_like(query)
+    a = net.place_kernel(zero_query, torch.tensor([[4, 4]]), kpc, kpg)
+    b = net.place_kernel(zero_query, torch.tensor([[25, 20]]), kpc, kpg)
+    assert torch.allclose(a, b)
+
+
+def test_knn_reaches_the_graph_encoders():
+    net = _small(knn=3)
+    assert net.encoder_t.gcn.k_neighbors == net.encoder_g.gcn.k_neighbors == 3
+
+
 def test_masks_zero_far_from_keypoints():
     net = _small()
     cur, goal, _, _, pick = _inputs(1)

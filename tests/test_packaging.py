@@ -44,5 +44,6 @@ def test_cli_help_lists_every_command(capsys):
         main(["--help"])
     assert exit_info.value.code == 0
     out = capsys.readouterr().out
-    for command in ("generate", "episodes", "merge", "export-detector", "imitation", "reproduce", "demo"):
+    commands = ("generate", "episodes", "merge", "pretrain-detector", "export-detector", "imitation")
+    for command in (*commands, "evaluate", "reproduce", "demo"):
         assert command in out

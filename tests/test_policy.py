@@ -154,6 +154,20 @@ def test_forward_and_select_action_shapes(n, use_graph):
     assert torch.all(action[:, 1::2] >= lo[1]) and torch.all(action[:, 1::2] <= hi[1])
 
 
+def test_pick_relative_graph_policy_trains_and_round_trips(tmp_path):
+    torch.manual_seed(0)
+    policy = GraphTransporterPolicy(small_config(pick_relative_graph=True, knn=3))
+    assert policy.net.encoder_t.vertex_features == 4
+    assert policy.net.encoder_t.gcn.k_neighbors == 3
+    loss, _ = policy.forward(_batch(2, two_steps=True))
+    loss.backward()
+    assert policy.net.encoder_g.dense.weight.grad.abs().sum() > 0
+    policy.save_pretrained(tmp_path / "ckpt")
+    loaded = GraphTransporterPolicy.from_pretrained(tmp_path / "ckpt")
+    assert loaded.config.pick_relative_graph and loaded.config.knn == 3
+    assert torch.equal(policy.select_action(_batch(2)), loaded.select_action(_batch(2)))
+
+
 def test_training_is_deterministic_with_a_seed():
     def one_step():
         torch.manual_seed(7)

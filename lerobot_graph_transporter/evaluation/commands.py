@@ -1,4 +1,4 @@
-"""Sub-commands ``imitation``, ``reproduce`` and ``demo`` of ``graph-transporter``."""
+"""Sub-commands ``imitation``, ``evaluate``, ``reproduce`` and ``demo`` of ``graph-transporter``."""
 
 from __future__ import annotations
 
@@ -25,6 +25,41 @@ def _cmd_imitation(args: argparse.Namespace) -> int:
         print(f"| {obj} | {e['e_pick']:.3f} | {e['e_place']:.3f} | {e['n_frames']} |")
     if args.output:
         Path(args.output).write_text(json.dumps(errors, indent=2))
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from lerobot_graph_transporter.evaluation.checkpoint import evaluate_checkpoint
+    from lerobot_graph_transporter.evaluation.metrics import wilson_interval
+
+    measured = evaluate_checkpoint(
+        args.policy_path,
+        args.dataset_root,
+        args.dataset_repo_id,
+        imitation_cache=args.output_dir / f"imitation_{args.split}.json",
+        eval_dir=args.output_dir / "eval",
+        eval_episodes=args.eval_episodes,
+        seed=args.seed,
+        eval_batch_size=args.eval_batch_size,
+        split=args.split,
+        device=args.device,
+    )
+    lines = [
+        "| object | e_pick | e_place | success | 95 % CI | tasks | mean actions (successful) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for obj, m in measured.items():
+        lo, hi = wilson_interval(m["successes"], m["n_tasks"])
+        actions = m["mean_actions_successful"]
+        lines.append(
+            f"| {obj} | {m['e_pick']:.3f} | {m['e_place']:.3f} | {100 * m['success_rate']:.0f} % | "
+            f"{100 * lo:.0f}-{100 * hi:.0f} % | {m['n_tasks']} | "
+            + (f"{actions:.1f} |" if actions is not None else "n/a |")
+        )
+    print("\n".join(lines))
+    summary = args.output_dir / "summary.json"
+    summary.write_text(json.dumps({"policy_path": str(args.policy_path), **measured}, indent=2))
+    print(f"written to {summary}")
     return 0
 
 
@@ -83,6 +118,29 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--output", default=None, help="also write the errors as JSON here")
     p.set_defaults(handler=_cmd_imitation)
+
+    from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED
+
+    p = sub.add_parser(
+        "evaluate",
+        help="imitation error and lerobot-eval success of one checkpoint, as reproduce measures them",
+        description=(
+            "e_pick / e_place on a dataset split, then lerobot-eval on Rope-v0 and RopeRing-v0 over the "
+            "same held-out tasks reproduce uses (seeds from --seed on). Each part is kept in --output-dir "
+            "and reused, so an interrupted evaluation resumes; summary.json holds every number."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--policy.path", dest="policy_path", type=Path, required=True, help="checkpoint folder")
+    p.add_argument("--dataset.root", dest="dataset_root", type=Path, required=True)
+    p.add_argument("--dataset.repo_id", dest="dataset_repo_id", default="local/graph_transporter_demos")
+    p.add_argument("--output-dir", type=Path, required=True, help="where the measurements are kept")
+    p.add_argument("--split", default="test", choices=["train", "val", "test"])
+    p.add_argument("--eval-episodes", type=int, default=100, help="held-out tasks per object")
+    p.add_argument("--seed", type=int, default=EVAL_SEED, help="seed of the first held-out task")
+    p.add_argument("--eval-batch-size", type=int, default=2, help="envs lerobot-eval runs in parallel")
+    p.add_argument("--device", default="cpu")
+    p.set_defaults(handler=_cmd_evaluate)
 
     p = sub.add_parser(
         "reproduce",

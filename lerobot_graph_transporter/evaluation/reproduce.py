@@ -5,9 +5,9 @@ Steps (each skipped when its output exists, so an interrupted run resumes):
 2. pretrain the keypoint detector alone (``keypoint_pretraining``), then train Graph-Transporter
    with it frozen and the no-graph baseline with ``lerobot-train`` on the train split, same
    steps, batch and seed;
-3. imitation error of both on the test split;
-4. success of both on held-out tasks with ``lerobot-eval``;
-5. ``results.md`` / ``results.json`` and figures.
+3. imitation error of each on the test split and success on held-out tasks with
+   ``lerobot-eval`` (``evaluation.checkpoint``);
+4. ``results.md`` / ``results.json`` and figures.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from pathlib import Path
 from lerobot_graph_transporter.demonstrations.generate import episodes_of, generate
 from lerobot_graph_transporter.demonstrations.plan import GenerationPlan
 from lerobot_graph_transporter.evaluation import figures, lerobot_runs
-from lerobot_graph_transporter.evaluation.imitation import evaluate_imitation
+from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED, evaluate_checkpoint
 from lerobot_graph_transporter.evaluation.results import results_markdown, write_results
 from lerobot_graph_transporter.keypoint_pretraining import DetectorTraining, pretrain_detector
 
@@ -32,7 +32,6 @@ MODEL_ARGS = {
     "baseline": ["--policy.use_graph=false"],
     "ground_truth_keypoints": ["--policy.use_graph=true", "--policy.keypoint_source=ground_truth"],
 }
-ENV_TASKS = {"rope": "Rope-v0", "ring": "RopeRing-v0"}
 NOTES_FILE = "results_notes.md"
 """Optional file beside results.md whose text becomes its "Notes" section."""
 
@@ -47,7 +46,7 @@ class Preset:
     workers: int = 2
     eval_batch_size: int = 2  # lerobot-eval runs this many envs in parallel processes
     seed: int = 0
-    eval_seed: int = 100_000
+    eval_seed: int = EVAL_SEED
 
 
 PRESETS = {
@@ -125,7 +124,7 @@ def reproduce(
     # writing them first would mark every run "-dirty".
     commit = _git_commit()
     times = StageTimes(output_dir / "timings.json")
-    print(f"[1/5] demonstrations: {preset.tasks_per_object} tasks per object -> {root}", flush=True)
+    print(f"[1/4] demonstrations: {preset.tasks_per_object} tasks per object -> {root}", flush=True)
     plan = GenerationPlan(tasks_per_object=preset.tasks_per_object, seed=preset.seed)
     t0 = time.perf_counter()
     report = generate(root, repo_id, plan, workers=preset.workers, progress=progress)
@@ -139,7 +138,7 @@ def reproduce(
     model_args = {m: list(MODEL_ARGS[m]) for m in models}
     detector_report = None
     if "graph_transporter" in models:
-        print(f"[2/5] keypoint detector: {preset.detector_steps} steps alone", flush=True)
+        print(f"[2/4] keypoint detector: {preset.detector_steps} steps alone", flush=True)
         detector_file = output_dir / "detector" / "detector.safetensors"
         already = detector_file.exists()
         t0 = time.perf_counter()
@@ -154,7 +153,7 @@ def reproduce(
             times.add("pretrain detector", time.perf_counter() - t0)
         model_args["graph_transporter"] += detector_report["policy_flags"]
     for model in models:
-        print(f"[2/5] training {model}: {preset.steps} steps, batch {preset.batch_size}", flush=True)
+        print(f"[2/4] training {model}: {preset.steps} steps, batch {preset.batch_size}", flush=True)
         t0 = time.perf_counter()
         already = lerobot_runs.trained_steps(output_dir / "train" / model) >= preset.steps
         checkpoints[model] = lerobot_runs.train(
@@ -173,42 +172,26 @@ def reproduce(
         if not already:
             times.add(f"train {model}", time.perf_counter() - t0)
     for model in models:
-        print(f"[3/5] imitation error of {model} on the test split", flush=True)
-        cache = output_dir / "imitation" / f"{model}.json"
-        if cache.exists():
-            errors = json.loads(cache.read_text())
-        else:
-            t0 = time.perf_counter()
-            errors = evaluate_imitation(
-                checkpoints[model], root, repo_id, "test", device=device, progress=progress
-            )
-            cache.parent.mkdir(parents=True, exist_ok=True)
-            cache.write_text(json.dumps(errors, indent=2))
-            times.add("imitation", time.perf_counter() - t0)
-        ours[model] = {obj: dict(v) for obj, v in errors.items()}
-    for model in models:
-        for obj, task in ENV_TASKS.items():
-            print(
-                f"[4/5] lerobot-eval {model} on {task}: {preset.eval_episodes} held-out tasks",
-                flush=True,
-            )
-            t0 = time.perf_counter()
-            done = (output_dir / "eval" / model / obj / "eval_info.json").exists()
-            summary = lerobot_runs.evaluate(
-                output_dir / "eval" / model / obj,
-                checkpoints[model],
-                task,
-                preset.eval_episodes,
-                seed=preset.eval_seed,
-                batch_size=preset.eval_batch_size,
-                device=device,
-                echo=progress,
-            )
-            if not done:
-                times.add("lerobot-eval", time.perf_counter() - t0)
-            ours.setdefault(model, {}).setdefault(obj, {}).update(summary)
+        print(
+            f"[3/4] {model}: imitation error on the test split, lerobot-eval on "
+            f"{preset.eval_episodes} held-out tasks per object",
+            flush=True,
+        )
+        ours[model] = evaluate_checkpoint(
+            checkpoints[model],
+            root,
+            repo_id,
+            imitation_cache=output_dir / "imitation" / f"{model}.json",
+            eval_dir=output_dir / "eval" / model,
+            eval_episodes=preset.eval_episodes,
+            seed=preset.eval_seed,
+            eval_batch_size=preset.eval_batch_size,
+            device=device,
+            progress=progress,
+            spent=times.add,
+        )
 
-    print("[5/5] results and figures", flush=True)
+    print("[4/4] results and figures", flush=True)
     figure_dir = results_dir / "figures"
     figure_paths = figures.make_all(output_dir, root, repo_id, checkpoints, ours, figure_dir, device)
     context = {

@@ -68,6 +68,8 @@ class GraphEncoder(nn.Module):
 
     The dense layer starts at zero so that, before training moves it, K_g - K_t vanishes and the
     place kernel is the plain query crop (the no-graph Transporter); gradients still reach it.
+    Vertices carry ``vertex_features`` numbers each, the first two being the keypoint position
+    (the k-NN graph is built from those); the paper uses the position alone.
     """
 
     def __init__(
@@ -77,18 +79,25 @@ class GraphEncoder(nn.Module):
         kernel_channels: int = 3,
         crop_size: int = 64,
         k_neighbors: int = 2,
+        vertex_features: int = 2,
     ) -> None:
         super().__init__()
+        if vertex_features < 2:
+            raise ValueError(f"vertex_features must be >= 2 (the position first), got {vertex_features}")
         self.num_keypoints = num_keypoints
+        self.vertex_features = vertex_features
         self.kernel_shape = (kernel_channels, crop_size, crop_size)
-        self.gcn = GCN(2, hidden, num_layers=2, k_neighbors=k_neighbors)
+        self.gcn = GCN(vertex_features, hidden, num_layers=2, k_neighbors=k_neighbors)
         self.dense = nn.Linear(num_keypoints * hidden, kernel_channels * crop_size * crop_size)
         nn.init.zeros_(self.dense.weight)
         nn.init.zeros_(self.dense.bias)
 
     def forward(self, points: Tensor, adjacency: Tensor | None = None) -> Tensor:
-        """(B, K, 2) keypoints -> (B, C, crop, crop) kernel offset."""
-        if points.shape[1] != self.num_keypoints:
-            raise ValueError(f"expected {self.num_keypoints} keypoints, got {points.shape[1]}")
+        """(B, K, vertex_features) keypoints -> (B, C, crop, crop) kernel offset."""
+        if points.dim() != 3 or points.shape[1:] != (self.num_keypoints, self.vertex_features):
+            raise ValueError(
+                f"expected (B, {self.num_keypoints}, {self.vertex_features}) vertices, "
+                f"got {tuple(points.shape)}"
+            )
         h = self.gcn(points, adjacency).flatten(1)
         return self.dense(h).view(points.shape[0], *self.kernel_shape)

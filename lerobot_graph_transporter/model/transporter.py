@@ -13,7 +13,7 @@ from torch import Tensor, nn
 
 from .fcn import FCN
 from .graph import GraphEncoder
-from .keypoints import gaussian_mask
+from .keypoints import gaussian_mask, pixels_to_keypoints
 
 __all__ = [
     "GraphTransporterNet",
@@ -122,7 +122,9 @@ class GraphTransporterNet(nn.Module):
     place = (key_fcn([I_t, I_g]) star K_s) * M_g,  K_s = crop(query_fcn([I_t, I_g]), pick)
                                                         + K_g - K_t
     With ``use_graph=False`` this is the paper's "Transporter without graph" baseline: no masks,
-    no graph offsets, keypoints ignored.
+    no graph offsets, keypoints ignored. ``pick_relative_graph=True`` (not in the paper) also
+    gives every vertex of both graphs its offset from the pick point, so that K_g - K_t can
+    depend on which part of the object is picked; in the paper it is the same for every pick.
     """
 
     def __init__(
@@ -136,9 +138,12 @@ class GraphTransporterNet(nn.Module):
         mask_inv_std: float = 10.0,
         use_graph: bool = True,
         image_channels: int = 3,
+        knn: int = 2,
+        pick_relative_graph: bool = False,
     ) -> None:
         super().__init__()
         self.num_keypoints = num_keypoints
+        self.pick_relative_graph = pick_relative_graph
         self.crop_size = crop_size
         self.mask_inv_std = mask_inv_std
         self.use_graph = use_graph
@@ -147,8 +152,10 @@ class GraphTransporterNet(nn.Module):
         self.query_fcn = FCN(in_ch, kernel_channels, fcn_width, fcn_depth)
         self.key_fcn = FCN(in_ch, kernel_channels, fcn_width, fcn_depth)
         if use_graph:
-            self.encoder_t = GraphEncoder(num_keypoints, gcn_hidden, kernel_channels, crop_size)
-            self.encoder_g = GraphEncoder(num_keypoints, gcn_hidden, kernel_channels, crop_size)
+            vertex = 4 if pick_relative_graph else 2  # (x, y) [+ offset from the pick]
+            shape = (num_keypoints, gcn_hidden, kernel_channels, crop_size, knn, vertex)
+            self.encoder_t = GraphEncoder(*shape)
+            self.encoder_g = GraphEncoder(*shape)
         else:
             self.encoder_t = None
             self.encoder_g = None
@@ -188,6 +195,11 @@ class GraphTransporterNet(nn.Module):
             return kernel
         kp_current = self._require(kp_current, "kp_current")
         kp_goal = self._require(kp_goal, "kp_goal")
+        if self.pick_relative_graph:
+            # The pick pixel's centre in the keypoints' [-1, 1] frame, broadcast over vertices.
+            pick_xy = pixels_to_keypoints(pick_rc.to(kp_current.dtype) + 0.5, *query.shape[-2:])[:, None]
+            kp_current = torch.cat([kp_current, kp_current - pick_xy], dim=-1)
+            kp_goal = torch.cat([kp_goal, kp_goal - pick_xy], dim=-1)
         return kernel + self.encoder_g(kp_goal) - self.encoder_t(kp_current)
 
     def place_logits(

@@ -1,0 +1,82 @@
+"""The two measurements of one checkpoint: imitation error on a split and lerobot-eval success.
+
+``reproduce`` runs this for each model it trains, and ``graph-transporter evaluate`` for any
+checkpoint (one made by plain ``lerobot-train --config_path=configs/...``, say), with the same
+held-out task seed, so that the numbers are comparable with docs/results.md. Both parts are
+cached on disk, so an interrupted evaluation resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from lerobot_graph_transporter.evaluation import lerobot_runs
+from lerobot_graph_transporter.evaluation.imitation import evaluate_imitation
+
+ENV_TASKS = {"rope": "Rope-v0", "ring": "RopeRing-v0"}
+EVAL_SEED = 100_000
+"""First seed of the held-out tasks: far from the dataset's seeds, the same for every model."""
+
+
+def evaluate_checkpoint(
+    checkpoint: Path,
+    dataset_root: Path,
+    repo_id: str,
+    imitation_cache: Path,
+    eval_dir: Path,
+    eval_episodes: int,
+    seed: int = EVAL_SEED,
+    eval_batch_size: int = 2,
+    split: str = "test",
+    device: str = "cpu",
+    progress: bool = True,
+    spent: Callable[[str, float], None] | None = None,
+) -> dict[str, dict]:
+    """``{object: {e_pick, e_place, n_frames, success_rate, n_tasks, ...}}`` for rope and ring.
+
+    ``imitation_cache`` is a JSON file and ``eval_dir / <object>`` lerobot-eval's output folder;
+    what exists is reused. ``spent(stage, seconds)`` is told the time of each part that ran.
+    """
+    if eval_episodes < 1:
+        raise ValueError(f"eval_episodes must be >= 1, got {eval_episodes}")
+    name = str(checkpoint)
+    if imitation_cache.exists():
+        errors = json.loads(imitation_cache.read_text())
+    else:
+        print(f"imitation error of {name} on the {split} split", flush=True)
+        t0 = time.perf_counter()
+        errors = evaluate_imitation(
+            checkpoint, dataset_root, repo_id, split, device=device, progress=progress
+        )
+        imitation_cache.parent.mkdir(parents=True, exist_ok=True)
+        imitation_cache.write_text(json.dumps(errors, indent=2))
+        if spent:
+            spent("imitation", time.perf_counter() - t0)
+    measured = {obj: dict(values) for obj, values in errors.items()}
+    for obj, task in ENV_TASKS.items():
+        out = eval_dir / obj
+        done = (out / "eval_info.json").exists()
+        if not done:
+            print(f"lerobot-eval {name} on {task}: {eval_episodes} held-out tasks", flush=True)
+        t0 = time.perf_counter()
+        summary = lerobot_runs.evaluate(
+            out,
+            checkpoint,
+            task,
+            eval_episodes,
+            seed=seed,
+            batch_size=eval_batch_size,
+            device=device,
+            echo=progress,
+        )
+        if summary["n_tasks"] != eval_episodes:
+            raise ValueError(
+                f"{out} holds {summary['n_tasks']} episodes, not {eval_episodes}; remove it to re-run"
+            )
+        if not done and spent:
+            spent("lerobot-eval", time.perf_counter() - t0)
+        measured.setdefault(obj, {}).update(summary)
+    return measured
