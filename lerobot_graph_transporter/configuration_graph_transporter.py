@@ -58,6 +58,12 @@ class GraphTransporterConfig(PreTrainedConfig):
         detector_path: Optional ``.safetensors`` file with pretrained detector weights, made by
             ``graph-transporter pretrain-detector`` (the reproduction's default: pretrained,
             then frozen) or ``graph-transporter export-detector``.
+        se2_augmentation: Not in the paper (default False). Train on each sample turned by a
+            uniformly random angle about the image centre and shifted by up to
+            ``augmentation_shift_px`` pixels, images, labels and keypoints alike, as Ravens
+            trains its Transporter; a draw that would push a label or a bead out of the image
+            is redrawn (``model.augmentation``). Inference is unchanged. Needs square images.
+        augmentation_shift_px: Largest shift per axis of ``se2_augmentation``, in pixels.
         optimizer_lr ... scheduler_*: Adam and a cosine schedule with warm-up.
     """
 
@@ -84,6 +90,9 @@ class GraphTransporterConfig(PreTrainedConfig):
     detector_lr: float = 1e-3
     train_detector: bool = True
     detector_path: str | None = None
+
+    se2_augmentation: bool = False
+    augmentation_shift_px: int = 8
 
     optimizer_lr: float = 3e-4
     optimizer_weight_decay: float = 0.0
@@ -128,6 +137,10 @@ class GraphTransporterConfig(PreTrainedConfig):
             raise ValueError(f"crop_size must be even (centred on the pick pixel), got {self.crop_size}")
         if not self.mask_std > 0:
             raise ValueError(f"mask_std must be > 0, got {self.mask_std}")
+        if not isinstance(self.augmentation_shift_px, int) or self.augmentation_shift_px < 0:
+            raise ValueError(
+                f"augmentation_shift_px must be an integer >= 0, got {self.augmentation_shift_px!r}"
+            )
         if self.keypoint_loss_weight < 0:
             raise ValueError(f"keypoint_loss_weight must be >= 0, got {self.keypoint_loss_weight}")
         if not self.detector_lr > 0:

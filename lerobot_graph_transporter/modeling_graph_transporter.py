@@ -15,11 +15,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812
 from gym_deformable import camera
-from gym_deformable.state import unpack_environment_state
+from gym_deformable.state import MAX_BEADS, unpack_environment_state
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor
 
 from lerobot_graph_transporter.configuration_graph_transporter import GraphTransporterConfig
+from lerobot_graph_transporter.model.augmentation import PlanarTransform, random_planar_transform
 from lerobot_graph_transporter.model.keypoints import KeypointDetector, pixels_to_keypoints
 from lerobot_graph_transporter.model.transporter import (
     GraphTransporterNet,
@@ -144,7 +145,16 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         pick_rc = table_to_pixel_index(action[:, :2], height, width)
         place_rc = table_to_pixel_index(action[:, 2:], height, width)
 
-        kp_current, kp_goal = self._keypoints(batch, current, goal)
+        augment = None
+        if self.training and self.config.se2_augmentation:
+            augment = self._augmentation(batch, pick_rc, place_rc, height, width)
+            current, goal = augment.images(current), augment.images(goal)
+            if next_image is not None:
+                next_image = augment.images(next_image)
+            pick_rc = augment.pixels(pick_rc, height, width)
+            place_rc = augment.pixels(place_rc, height, width)
+
+        kp_current, kp_goal = self._keypoints(batch, current, goal, augment)
         pick_logits, place_logits = self.net(current, goal, kp_current, kp_goal, pick_rc)
         pick_loss = pixel_cross_entropy(pick_logits, pick_rc)
         place_loss = pixel_cross_entropy(place_logits, place_rc)
@@ -245,8 +255,33 @@ class GraphTransporterPolicy(PreTrainedPolicy):
             goal = goal[:, 0].contiguous()
         return current, goal, next_image, next_valid
 
+    def _augmentation(
+        self, batch: dict[str, Tensor], pick_rc: Tensor, place_rc: Tensor, height: int, width: int
+    ) -> PlanarTransform:
+        """A random rotation and shift per sample that keep the labels and, when the batch has
+        the simulator state, every current and goal bead inside the image (2 px margin)."""
+        if height != width:
+            raise ValueError(f"se2_augmentation needs square images, got {height}x{width}")
+        labels = torch.stack([pick_rc, place_rc], dim=1).float() + 0.5
+        points = [pixels_to_keypoints(labels, height, width)]
+        state = batch.get(self.config.env_state_key)
+        if state is not None:
+            beads_current, beads_goal = ground_truth_keypoints(
+                state[:, 0] if state.dim() == 3 else state, MAX_BEADS, height, width
+            )
+            points += [beads_current.to(labels.device), beads_goal.to(labels.device)]
+        return random_planar_transform(
+            torch.cat(points, dim=1),
+            max_shift=2 * self.config.augmentation_shift_px / width,
+            margin=4 / width,
+        )
+
     def _keypoints(
-        self, batch: dict[str, Tensor], current: Tensor, goal: Tensor
+        self,
+        batch: dict[str, Tensor],
+        current: Tensor,
+        goal: Tensor,
+        augment: PlanarTransform | None = None,
     ) -> tuple[Tensor | None, Tensor | None]:
         if not self.config.use_graph:
             return None, None
@@ -255,7 +290,10 @@ class GraphTransporterPolicy(PreTrainedPolicy):
             state = batch[self.config.env_state_key]
             if state.dim() == 3:
                 state = state[:, 0]
-            return ground_truth_keypoints(state, self.config.num_keypoints, height, width)
+            kp_current, kp_goal = ground_truth_keypoints(state, self.config.num_keypoints, height, width)
+            if augment is not None:  # the beads move with the augmented images
+                kp_current, kp_goal = augment.points(kp_current), augment.points(kp_goal)
+            return kp_current, kp_goal
         assert self.detector is not None
         # The policy receives detached keypoints: the detector learns from reconstruction only,
         # so the policy loss cannot collapse the keypoints onto the oracle's labels.

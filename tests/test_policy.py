@@ -74,6 +74,7 @@ def test_plugin_is_found_by_lerobots_discovery():
         ({"knn": 16}, "knn"),
         ({"optimizer_lr": -1.0}, "optimizer_lr"),
         ({"detector_lr": 0.0}, "detector_lr"),
+        ({"augmentation_shift_px": -1}, "augmentation_shift_px"),
     ],
 )
 def test_invalid_config_values_are_rejected(kwargs, message):
@@ -209,6 +210,41 @@ def test_overfits_a_handful_of_frames(tiny_dataset):
     assert before["pick_px_error"] > 5, before  # there was something to learn
     assert info["pick_px_error"] <= 1.0, info
     assert info["place_px_error"] <= 1.0, info
+
+
+def test_se2_augmentation_moves_labels_with_the_beads_and_only_in_training(tiny_dataset):
+    from gym_deformable.state import MAX_BEADS
+
+    from lerobot_graph_transporter.model.keypoints import keypoints_to_pixels
+    from lerobot_graph_transporter.modeling_graph_transporter import ground_truth_keypoints
+
+    torch.manual_seed(0)
+    batch = _real_batch(tiny_dataset, 4)
+    policy = GraphTransporterPolicy(small_config(se2_augmentation=True, keypoint_source="ground_truth"))
+    # the oracle picks a bead: after the transform the pick label still lies on one
+    pick_rc = table_to_pixel_index(batch["action"][:, :2], SIZE, SIZE)
+    place_rc = table_to_pixel_index(batch["action"][:, 2:], SIZE, SIZE)
+    torch.manual_seed(1)
+    augment = policy._augmentation(batch, pick_rc, place_rc, SIZE, SIZE)
+    assert not torch.allclose(augment.rotation, torch.eye(2).expand(4, 2, 2))
+    beads, _ = ground_truth_keypoints(batch["observation.environment_state"], MAX_BEADS, SIZE, SIZE)
+
+    def nearest_bead(rc, bead_points):
+        offsets = keypoints_to_pixels(bead_points, SIZE, SIZE) - (rc[:, None].float() + 0.5)
+        return offsets.norm(dim=-1).min(1).values
+
+    before = nearest_bead(pick_rc, beads)
+    after = nearest_bead(augment.pixels(pick_rc, SIZE, SIZE), augment.points(beads))
+    assert (after - before).abs().max() <= 1.0, (before, after)
+
+    def loss_with_seed(seed):
+        torch.manual_seed(seed)
+        return policy.forward(batch)[0].item()
+
+    policy.train()
+    assert loss_with_seed(1) == loss_with_seed(1) != loss_with_seed(2)
+    policy.eval()  # no augmentation outside training
+    assert loss_with_seed(1) == loss_with_seed(2)
 
 
 def test_save_and_load_give_identical_actions(tmp_path, tiny_dataset):
