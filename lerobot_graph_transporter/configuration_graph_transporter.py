@@ -199,6 +199,9 @@ class GraphTransporterConfig(PreTrainedConfig):
             raise ValueError(
                 f"image side {height}x{width} must be divisible by 2**fcn_depth = {2**self.fcn_depth}"
             )
+        if self.se2_augmentation and height != width:
+            # the rotation is a plain 2x2 one in the [-1, 1] frame only for square images
+            raise ValueError(f"se2_augmentation needs square images, got {height}x{width}")
         if self.crop_size > min(height, width):
             raise ValueError(f"crop_size {self.crop_size} exceeds the image size {height}x{width}")
         if self.keypoint_source == "ground_truth" and self.env_state_key not in self.input_features:

@@ -260,8 +260,6 @@ class GraphTransporterPolicy(PreTrainedPolicy):
     ) -> PlanarTransform:
         """A random rotation and shift per sample that keep the labels and, when the batch has
         the simulator state, every current and goal bead inside the image (2 px margin)."""
-        if height != width:
-            raise ValueError(f"se2_augmentation needs square images, got {height}x{width}")
         labels = torch.stack([pick_rc, place_rc], dim=1).float() + 0.5
         points = [pixels_to_keypoints(labels, height, width)]
         state = batch.get(self.config.env_state_key)

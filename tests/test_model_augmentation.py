@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from lerobot_graph_transporter.model.augmentation import PlanarTransform, random_planar_transform
-from lerobot_graph_transporter.model.keypoints import pixels_to_keypoints
+from lerobot_graph_transporter.model.keypoints import keypoints_to_pixels, pixels_to_keypoints
 
 
 def _rotation(angles: list[float]) -> torch.Tensor:
@@ -52,8 +52,6 @@ def test_keypoints_and_labels_agree():
     t = PlanarTransform(_rotation([1.1]), torch.tensor([[0.05, -0.1]]))
     rc = torch.tensor([[10, 50]])
     xy = pixels_to_keypoints(rc[:, None].float() + 0.5, 64, 64)
-    from lerobot_graph_transporter.model.keypoints import keypoints_to_pixels
-
     via_points = keypoints_to_pixels(t.points(xy), 64, 64)[:, 0].floor().long()
     assert torch.equal(via_points, t.pixels(rc, 64, 64))
 

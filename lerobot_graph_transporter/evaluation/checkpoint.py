@@ -42,11 +42,10 @@ def evaluate_checkpoint(
     """
     if eval_episodes < 1:
         raise ValueError(f"eval_episodes must be >= 1, got {eval_episodes}")
-    name = str(checkpoint)
     if imitation_cache.exists():
         errors = json.loads(imitation_cache.read_text())
     else:
-        print(f"imitation error of {name} on the {split} split", flush=True)
+        print(f"imitation error of {checkpoint} on the {split} split", flush=True)
         t0 = time.perf_counter()
         errors = evaluate_imitation(
             checkpoint, dataset_root, repo_id, split, device=device, progress=progress
@@ -60,7 +59,7 @@ def evaluate_checkpoint(
         out = eval_dir / obj
         done = (out / "eval_info.json").exists()
         if not done:
-            print(f"lerobot-eval {name} on {task}: {eval_episodes} held-out tasks", flush=True)
+            print(f"lerobot-eval {checkpoint} on {task}: {eval_episodes} held-out tasks", flush=True)
         t0 = time.perf_counter()
         summary = lerobot_runs.evaluate(
             out,
