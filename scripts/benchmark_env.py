@@ -10,6 +10,7 @@ Example: ``python scripts/benchmark_env.py --tasks 100 --object both --seed 0``
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import platform
 import time
 
@@ -103,21 +104,25 @@ def main() -> None:
     parser.add_argument("--stability-actions", type=int, default=1000,
                         help="random actions in the stability check (default 1000)")
     parser.add_argument("--bead-friction", type=float, default=None,
-                        help="probe: override the bead/table lateral friction (default: the env's)")
+                        help="probe: override the beads' lateral friction (default: the object's)")
+    parser.add_argument("--table-friction", type=float, default=None,
+                        help="probe: override the table's lateral friction (default: the object's)")
     parser.add_argument("--lift-height", type=float, default=None,
-                        help="probe: override the carry lift height in metres (default: the env's)")
+                        help="probe: override the carry lift height in metres (default: the object's)")
+    parser.add_argument("--settle-max-steps", type=int, default=None,
+                        help="probe: override the settling cap in 240 Hz steps (default: the object's)")
     args = parser.parse_args()
-    # Probes of the physics constants (docs/benchmarks.md section 1). The world is rebuilt from
-    # these module constants on every reset, so overriding them here reaches every episode.
-    if args.bead_friction is not None:
-        import gym_deformable.env as env_module
-        import gym_deformable.objects as objects_module
+    # Probes of the per-object physics (docs/benchmarks.md section 1). The world is rebuilt from
+    # gym_deformable.objects.PHYSICS on every reset, so overriding it here reaches every episode.
+    overrides = {name: value for name, value in (
+        ("bead_friction", args.bead_friction), ("table_friction", args.table_friction),
+        ("lift_height", args.lift_height), ("settle_max_steps", args.settle_max_steps))
+        if value is not None}
+    if overrides:
+        from gym_deformable.objects import PHYSICS
 
-        objects_module.BEAD_FRICTION = env_module.BEAD_FRICTION = args.bead_friction
-    if args.lift_height is not None:
-        import gym_deformable.robot as robot_module
-
-        robot_module.LIFT_HEIGHT = args.lift_height
+        for name, physics in PHYSICS.items():
+            PHYSICS[name] = dataclasses.replace(physics, **overrides)
     objects = ["rope", "ring"] if args.object == "both" else [args.object]
     lines = ["## gym_deformable benchmark", "",
              f"`python scripts/benchmark_env.py --tasks {args.tasks} --object {args.object} "

@@ -193,3 +193,44 @@ def test_carry_solver_iterations_are_restored(ring_env: DeformableEnv) -> None:
     params = p.getPhysicsEngineParameters(physicsClientId=ring_env.client)
     assert params["numSolverIterations"] == SOLVER_ITERATIONS  # raised only while carrying
     assert ring_env.constraint_errors().max() < 0.003
+
+
+def test_chain_physics_is_per_object(rope_env: DeformableEnv, ring_env: DeformableEnv) -> None:
+    import pybullet as p
+    from gym_deformable.objects import PHYSICS, ChainPhysics
+
+    for env, name in ((rope_env, "rope"), (ring_env, "ring")):
+        physics = PHYSICS[name]
+        assert env.chain.physics == physics
+        table = p.getDynamicsInfo(env.table, -1, physicsClientId=env.client)
+        bead = p.getDynamicsInfo(env.chain.ids[0], -1, physicsClientId=env.client)
+        assert table[1] == pytest.approx(physics.table_friction)
+        assert bead[1] == pytest.approx(physics.bead_friction)
+    for bad in ({"bead_friction": 0.0}, {"table_friction": -1.0}, {"lift_height": 0.0},
+                {"lift_height": 0.5}):
+        kwargs = {"bead_friction": 1.0, "table_friction": 1.0, "lift_height": 0.02} | bad
+        with pytest.raises(ValueError):
+            ChainPhysics(**kwargs)
+
+
+def test_carry_lifts_the_cup_by_the_objects_lift_height(rope_env: DeformableEnv) -> None:
+    import pybullet as p
+
+    rope_env.reset(seed=2)
+    action = rope_env.oracle_action()
+    heights: list[float] = []
+    step = p.stepSimulation
+
+    def recording_step(*args: object, **kwargs: object) -> object:
+        if rope_env.robot.held is not None:
+            heights.append(float(rope_env.robot.tip_position()[2]))
+        return step(*args, **kwargs)
+
+    p.stepSimulation = recording_step
+    try:
+        _, _, _, _, info = rope_env.step(action)
+    finally:
+        p.stepSimulation = step
+    assert info["pick_succeeded"] and heights
+    rise = max(heights) - min(heights)  # the lowering ends at the height of the contact
+    assert rise == pytest.approx(rope_env.chain.physics.lift_height, abs=0.0005)

@@ -31,10 +31,9 @@ from gym_deformable.camera import (
     WORKSPACE_BOUNDS,
     render_top_down,
 )
-from gym_deformable.objects import BEAD_FRICTION, BeadChain
+from gym_deformable.objects import PHYSICS, BeadChain
 from gym_deformable.robot import (
     CRUMPLE_SETTLE_STEPS,
-    SETTLE_MAX_STEPS,
     FreeSuction,
     SuctionArm,
     settle,
@@ -139,10 +138,12 @@ class DeformableEnv(gym.Env):
         self.table = p.createMultiBody(
             0, col, vis, [TABLE_CENTER[0], TABLE_CENTER[1], -0.01], physicsClientId=c
         )
-        p.changeDynamics(self.table, -1, lateralFriction=BEAD_FRICTION, physicsClientId=c)
+        physics = PHYSICS[self.object]
+        p.changeDynamics(self.table, -1, lateralFriction=physics.table_friction,
+                         physicsClientId=c)
         self.robot = SuctionArm(c)
         self.free_suction = FreeSuction(c)
-        self.chain = BeadChain(c, self.n_beads, self.is_ring)
+        self.chain = BeadChain(c, self.n_beads, self.is_ring, physics)
 
     def close(self) -> None:
         if getattr(self, "client", None) is not None:
@@ -182,7 +183,7 @@ class DeformableEnv(gym.Env):
         """``n`` random pick-places; only the last one waits for the chain to settle fully."""
         for k in range(n):
             i, target = random_perturbation(self.np_random, self.chain.xy())
-            steps = SETTLE_MAX_STEPS if k == n - 1 else CRUMPLE_SETTLE_STEPS
+            steps = self.chain.physics.settle_max_steps if k == n - 1 else CRUMPLE_SETTLE_STEPS
             self.free_suction.move_bead(self.chain, i, target, settle_steps=steps)
 
     def _render_rgb(self) -> np.ndarray:

@@ -13,6 +13,8 @@ visible in the 128 px image and rendering stays cheap and deterministic.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pybullet as p
 
@@ -21,9 +23,6 @@ from gym_deformable.tasks import BEAD_SPACING
 BEAD_HALF_EXTENT: float = 0.005
 BEAD_VISUAL_RADIUS: float = 0.0075
 BEAD_MASS: float = 0.1
-BEAD_FRICTION: float = 1.0
-"""Lateral friction 1.0 (bead and table): with 0.5 the dragged chain slid and the oracle stalled
-(docs: shared/reference/anchors.md)."""
 LINEAR_DAMPING: float = 0.5
 ANGULAR_DAMPING: float = 0.5
 """Damping removes the ringing of the stiff constraint chain so it settles within a few dozen
@@ -33,11 +32,56 @@ ROPE_COLOR: tuple[float, float, float, float] = (0.85, 0.25, 0.10, 1.0)
 RING_COLOR: tuple[float, float, float, float] = (0.10, 0.35, 0.85, 1.0)
 
 
+@dataclass(frozen=True)
+class ChainPhysics:
+    """What makes one object handle the way it does under the suction cup.
+
+    Bullet multiplies the lateral frictions of two touching bodies, so bead-on-table friction is
+    ``bead_friction * table_friction`` and bead-on-bead friction ``bead_friction ** 2``.
+    ``lift_height`` is how far a picked bead is raised before it is carried (the arm and the
+    crumpling use the same motion). A low lift and a high table friction keep more of the chain on
+    the table while a bead is dragged, so one move undoes less of a deformation and the oracle
+    needs more actions (docs/benchmarks.md section 1). ``settle_max_steps`` caps the 240 Hz steps
+    spent waiting for the chain to come to rest after a move (settling stops earlier once every
+    bead is still): a rough table makes the chain stick and slip for longer.
+    """
+
+    bead_friction: float
+    table_friction: float
+    lift_height: float
+    settle_max_steps: int = 120
+
+    def __post_init__(self) -> None:
+        for name in ("bead_friction", "table_friction"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not 0.0 < self.lift_height <= 0.1:
+            raise ValueError(f"lift_height must be in (0, 0.1] metres, got {self.lift_height}")
+        if self.settle_max_steps < 10:
+            raise ValueError(f"settle_max_steps must be >= 10, got {self.settle_max_steps}")
+
+
+PHYSICS: dict[str, ChainPhysics] = {
+    "rope": ChainPhysics(bead_friction=1.0, table_friction=1.0, lift_height=0.02),
+    "ring": ChainPhysics(bead_friction=1.0, table_friction=1.0, lift_height=0.02),
+}
+"""Per object, so one object can be tuned without touching the other (the generated data and
+every result depend on these). Both use friction 1.0 and a 2 cm lift: with 0.5 the dragged chain
+slid and the oracle stalled (shared/reference/anchors.md). Rougher tables and lower lifts make
+the rope's oracle sequences longer (closer to the paper's 4..19) but leave beads tipped onto an
+edge and held there by friction, with constraints stretched 5-14 mm after settling, in about 1 %
+of random actions (docs/benchmarks.md section 1), so they were not adopted."""
+
+
 class BeadChain:
     """A chain of ``n`` beads in one pybullet client (open rope or closed ring)."""
 
-    def __init__(self, client: int, n: int, is_ring: bool, spacing: float = BEAD_SPACING) -> None:
+    def __init__(
+        self, client: int, n: int, is_ring: bool, physics: ChainPhysics,
+        spacing: float = BEAD_SPACING,
+    ) -> None:
         self.client = client
+        self.physics = physics
         self.n = n
         self.is_ring = is_ring
         self.spacing = spacing
@@ -62,7 +106,7 @@ class BeadChain:
             p.changeDynamics(
                 bid,
                 -1,
-                lateralFriction=BEAD_FRICTION,
+                lateralFriction=physics.bead_friction,
                 linearDamping=LINEAR_DAMPING,
                 angularDamping=ANGULAR_DAMPING,
                 physicsClientId=client,

@@ -8,7 +8,8 @@ cup touches beads only through suction. Suction works as in Ravens: on contact (
 query between the cup and the beads) a point-to-point constraint ties the touched bead to the
 cup; releasing removes it.
 
-The motion is what makes the greedy oracle work (shared/reference/anchors.md): lift only 2 cm
+The motion is what makes the greedy oracle work (shared/reference/anchors.md): lift only a
+little (the object's ``ChainPhysics.lift_height``: 8 mm for the rope, 2 cm for the ring)
 at 1 mm per 240 Hz step, move at 2 mm per step, lower at 1 mm per step, then let the chain
 settle and stop as soon as it is still.
 """
@@ -34,11 +35,9 @@ HOME_TIP: tuple[float, float, float] = (0.02, 0.0, 0.42)
 APPROACH_HEIGHT: float = 0.03
 DESCENT_STEP: float = 0.001
 CONTACT_DISTANCE: float = 0.0005
-LIFT_HEIGHT: float = 0.02
 LIFT_STEP: float = 0.001
 MOVE_STEP: float = 0.002
 SETTLE_MIN_STEPS: int = 10
-SETTLE_MAX_STEPS: int = 120
 SETTLE_SPEED: float = 0.004
 """Settling stops once every bead is slower than this (m/s)."""
 REACH_TOLERANCE: float = 0.004
@@ -66,8 +65,11 @@ class PickPlaceResult:
     picked_bead: int | None
 
 
-def settle(client: int, chain: BeadChain, max_steps: int = SETTLE_MAX_STEPS) -> int:
-    """Step until the chain is still (checked every 5 steps) or ``max_steps``; returns steps."""
+def settle(client: int, chain: BeadChain, max_steps: int | None = None) -> int:
+    """Step until the chain is still (checked every 5 steps) or ``max_steps`` (default: the
+    chain's ``settle_max_steps``); returns steps."""
+    if max_steps is None:
+        max_steps = chain.physics.settle_max_steps
     steps = 0
     while steps < max_steps:
         for _ in range(5):
@@ -204,8 +206,9 @@ class SuctionArm:
     def pick_place(
         self, chain: BeadChain, pick_xy: np.ndarray, place_xy: np.ndarray
     ) -> PickPlaceResult:
-        """Approach above ``pick_xy``, descend until the cup touches a bead, attach, lift 2 cm,
-        carry the tip to ``place_xy``, lower, release, go home and let the chain settle.
+        """Approach above ``pick_xy``, descend until the cup touches a bead, attach, lift it by
+        the chain's ``lift_height``, carry the tip to ``place_xy``, lower, release, go home and
+        let the chain settle.
 
         The approach and descent move only the (non-colliding) arm, so they need no physics
         steps; lifting, carrying, lowering and settling are simulated at 240 Hz.
@@ -230,7 +233,7 @@ class SuctionArm:
             return PickPlaceResult(False, True, None)
         self.attach(chain, bead)
         contact = np.array([pick_xy[0], pick_xy[1], z])
-        lifted = contact + np.array([0.0, 0.0, LIFT_HEIGHT])
+        lifted = contact + np.array([0.0, 0.0, chain.physics.lift_height])
         carried = np.array([place_xy[0], place_xy[1], lifted[2]])
         lowered = np.array([place_xy[0], place_xy[1], contact[2]])
         reachable = True
@@ -266,8 +269,9 @@ class FreeSuction:
 
     def move_bead(self, chain: BeadChain, index: int, target_xy: np.ndarray,
                   move_step: float = 3 * MOVE_STEP, settle_steps: int = 40) -> None:
-        """Lift bead ``index`` 2 cm, carry it to ``target_xy``, lower, release and settle for
-        at most ``settle_steps`` (a crumpling move followed by another may settle less)."""
+        """Lift bead ``index`` by the chain's ``lift_height``, carry it to ``target_xy``, lower,
+        release and settle for at most ``settle_steps`` (a crumpling move followed by another
+        may settle less)."""
         start = chain.positions()[index]
         p.resetBasePositionAndOrientation(
             self.body, start.tolist(), [0, 0, 0, 1], physicsClientId=self.client
@@ -277,7 +281,7 @@ class FreeSuction:
             [0, 0, 0], [0, 0, 0], physicsClientId=self.client,
         )
         p.changeConstraint(cid, maxForce=SUCTION_MAX_FORCE, physicsClientId=self.client)
-        lifted = start + np.array([0.0, 0.0, LIFT_HEIGHT])
+        lifted = start + np.array([0.0, 0.0, chain.physics.lift_height])
         carried = np.array([target_xy[0], target_xy[1], lifted[2]])
         lowered = np.array([target_xy[0], target_xy[1], start[2]])
         pos = start
