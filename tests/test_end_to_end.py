@@ -162,3 +162,20 @@ def test_evaluate_command_measures_both_objects_and_resumes(trained, tiny_datase
     # asking for more episodes than were run is refused instead of silently reusing them
     assert cli_main([*args[:-2], "--eval-episodes=2", "--eval-batch-size=1"]) == 2
     assert "holds 1 episodes, not 2" in capsys.readouterr().err
+
+    # compare: the summary against its own lerobot-eval folder agrees task by task
+    assert summary["seed"] == 100_000 and summary["eval_batch_size"] == 1
+    capsys.readouterr()
+    evaluated = tmp_path / "evaluate"
+    assert cli_main(["compare", f"a={evaluated / 'summary.json'}", f"b={evaluated / 'eval'}"]) == 0
+    table = capsys.readouterr().out
+    for obj in ("rope", "ring"):
+        n = summary[obj]["successes"]
+        assert f"| {obj} | b | {n} / 1 | 0 | 0 | 1.000 |" in table
+    # a run on other tasks, or one that is not an evaluation, is refused
+    other = dict(summary, seed=7)
+    (tmp_path / "other.json").write_text(json.dumps(other))
+    assert cli_main(["compare", f"a={evaluated / 'summary.json'}", f"b={tmp_path / 'other.json'}"]) == 2
+    assert "different tasks" in capsys.readouterr().err
+    assert cli_main(["compare", f"a={evaluated / 'summary.json'}", f"b={tmp_path}"]) == 2
+    assert "not a lerobot-eval folder" in capsys.readouterr().err

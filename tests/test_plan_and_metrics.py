@@ -7,7 +7,12 @@ import pytest
 
 from lerobot_graph_transporter.demonstrations.plan import GenerationPlan, parse_range, task_seed
 from lerobot_graph_transporter.evaluation.lerobot_runs import learning_curve, summarize_eval
-from lerobot_graph_transporter.evaluation.metrics import imitation_error, wilson_interval
+from lerobot_graph_transporter.evaluation.metrics import (
+    imitation_error,
+    mcnemar_exact_p,
+    paired_success,
+    wilson_interval,
+)
 from lerobot_graph_transporter.evaluation.results import (
     results_json,
     results_markdown,
@@ -91,6 +96,28 @@ def test_wilson_interval():
     assert hi == pytest.approx(1.0) and 0.65 < lo < 0.8
     with pytest.raises(ValueError):
         wilson_interval(11, 10)
+
+
+def test_mcnemar_exact_p():
+    assert mcnemar_exact_p(0, 0) == 1.0
+    assert mcnemar_exact_p(5, 5) == 1.0
+    assert mcnemar_exact_p(10, 0) == pytest.approx(2 / 1024)
+    assert mcnemar_exact_p(2, 8) == pytest.approx(2 * (1 + 10 + 45) / 1024)
+    assert mcnemar_exact_p(8, 2) == mcnemar_exact_p(2, 8)
+    assert mcnemar_exact_p(32, 12) < 0.01 < mcnemar_exact_p(14, 8)
+    with pytest.raises(ValueError):
+        mcnemar_exact_p(-1, 3)
+
+
+def test_paired_success_counts_only_the_discordant_tasks():
+    a = [True, True, False, False, True]
+    b = [True, False, True, False, False]
+    pair = paired_success(a, b)
+    assert (pair["both"], pair["only_a"], pair["only_b"]) == (1, 2, 1)
+    assert (pair["a_successes"], pair["b_successes"], pair["n_tasks"]) == (3, 2, 5)
+    assert pair["p_value"] == pytest.approx(mcnemar_exact_p(2, 1))
+    with pytest.raises(ValueError):
+        paired_success(a, b[:-1])
 
 
 def _fake_results():

@@ -1,4 +1,5 @@
-"""Sub-commands ``imitation``, ``evaluate``, ``reproduce`` and ``demo`` of ``graph-transporter``."""
+"""Sub-commands ``imitation``, ``evaluate``, ``compare``, ``reproduce`` and ``demo`` of
+``graph-transporter``."""
 
 from __future__ import annotations
 
@@ -58,8 +59,74 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         )
     print("\n".join(lines))
     summary = args.output_dir / "summary.json"
-    summary.write_text(json.dumps({"policy_path": str(args.policy_path), **measured}, indent=2))
+    summary.write_text(json.dumps(
+        {"policy_path": str(args.policy_path), "seed": args.seed, "eval_batch_size": args.eval_batch_size,
+         **measured}, indent=2))
     print(f"written to {summary}")
+    return 0
+
+
+SUMMARY_OBJECTS = ("rope", "ring")
+
+
+def _load_run(label: str, path: Path) -> dict:
+    """Per-object successes of one evaluated checkpoint: an ``evaluate`` summary.json, or a folder
+    holding lerobot-eval's ``rope/`` and ``ring/`` outputs (``evaluate``'s or ``reproduce``'s
+    ``eval/<model>``)."""
+    from lerobot_graph_transporter.evaluation.lerobot_runs import summarize_eval
+
+    if path.is_dir():
+        infos = {obj: path / obj / "eval_info.json" for obj in SUMMARY_OBJECTS}
+        missing = [str(p) for p in infos.values() if not p.is_file()]
+        if missing:
+            raise ValueError(f"{label}: {path} is not a lerobot-eval folder (missing {', '.join(missing)})")
+        return {obj: summarize_eval(json.loads(p.read_text())) for obj, p in infos.items()}
+    if not path.is_file():
+        raise ValueError(f"{label}: no such file or folder {path}")
+    summary = json.loads(path.read_text())
+    for obj in SUMMARY_OBJECTS:
+        if "episode_successes" not in summary.get(obj, {}):
+            raise ValueError(f"{label}: {path} has no per-task successes for {obj} (not a summary.json?)")
+    return summary
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from lerobot_graph_transporter.evaluation.metrics import paired_success
+
+    runs: dict[str, dict] = {}
+    for run in args.runs:
+        label, sep, path = run.partition("=")
+        if not sep or not label:
+            raise ValueError(f"expected LABEL=PATH, got {run!r}")
+        runs[label] = _load_run(label, Path(path))
+    if len(runs) < 2:
+        raise ValueError("compare needs at least two LABEL=PATH runs")
+    (ref_label, ref), *others = runs.items()
+    for label, other in others:
+        for key in ("seed", "eval_batch_size"):  # older summaries lack them; evaluate's defaults then
+            if key in ref and key in other and ref[key] != other[key]:
+                raise ValueError(
+                    f"{label} and {ref_label} ran on different tasks ({key} {other[key]} vs {ref[key]})"
+                )
+    lines = [
+        f"Paired against {ref_label} (same held-out tasks; p: two-sided exact McNemar test)",
+        "",
+        "| object | run | success | solved only by it | solved only by the reference | p |",
+        "|---|---|---|---|---|---|",
+    ]
+    for obj in SUMMARY_OBJECTS:
+        base = ref[obj]["episode_successes"]
+        lines.append(f"| {obj} | {ref_label} (reference) | {sum(base)} / {len(base)} | | | |")
+        for label, other in others:
+            try:
+                pair = paired_success(other[obj]["episode_successes"], base)
+            except ValueError as err:
+                raise ValueError(f"{label} vs {ref_label} on {obj}: {err}") from err
+            lines.append(
+                f"| {obj} | {label} | {pair['a_successes']} / {pair['n_tasks']} | {pair['only_a']} | "
+                f"{pair['only_b']} | {pair['p_value']:.3f} |"
+            )
+    print("\n".join(lines))
     return 0
 
 
@@ -141,6 +208,21 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--eval-batch-size", type=int, default=2, help="envs lerobot-eval runs in parallel")
     p.add_argument("--device", default="cpu")
     p.set_defaults(handler=_cmd_evaluate)
+
+    p = sub.add_parser(
+        "compare",
+        help="paired comparison of evaluated checkpoints on the same held-out tasks",
+        description=(
+            "Reads each run's per-task successes (the summary.json that evaluate writes, or a folder with "
+            "lerobot-eval's rope/ and ring/ outputs, such as reproduce's eval/<model>) and prints, per "
+            "object, each run against the first: the tasks only one of the two solved, and the exact "
+            "McNemar p-value of that split (small: unlikely to be chance). The runs must have met the "
+            "same held-out tasks (evaluate's and reproduce's defaults do). Example: graph-transporter "
+            "compare graph=outputs/a/summary.json baseline=outputs/reproduce/eval/baseline"
+        ),
+    )
+    p.add_argument("runs", nargs="+", metavar="LABEL=PATH", help="the first is the reference")
+    p.set_defaults(handler=_cmd_compare)
 
     p = sub.add_parser(
         "reproduce",

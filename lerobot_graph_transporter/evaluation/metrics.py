@@ -1,8 +1,10 @@
-"""The paper's metrics: imitation error (its equations 1 and 2) and success-rate intervals."""
+"""The paper's metrics: imitation error (its equations 1 and 2), success-rate intervals, and a
+paired comparison of two models' successes on the same held-out tasks."""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -30,6 +32,41 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
     return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def mcnemar_exact_p(only_a: int, only_b: int) -> float:
+    """Two-sided exact McNemar test on the tasks exactly one of two models solved.
+
+    Every model meets the same held-out tasks, so the comparison is paired: the tasks both or
+    neither solved say nothing about which is better, and overlapping Wilson intervals can hide
+    a split of the others that chance would rarely produce. Returns the probability of a split at
+    least this uneven if both were equally good (binomial, p = 1/2).
+    """
+    if only_a < 0 or only_b < 0:
+        raise ValueError(f"counts must be >= 0, got {only_a} and {only_b}")
+    n = only_a + only_b
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(only_a, only_b) + 1))
+    return min(1.0, 2 * tail / 2**n)
+
+
+def paired_success(a: Sequence[bool], b: Sequence[bool]) -> dict[str, float]:
+    """Per-task successes of two models on the same tasks: counts and the McNemar p-value."""
+    if len(a) != len(b) or not len(a):
+        raise ValueError(f"need two equally long, non-empty success lists, got {len(a)} and {len(b)}")
+    only_a = sum(1 for x, y in zip(a, b, strict=True) if x and not y)
+    only_b = sum(1 for x, y in zip(a, b, strict=True) if y and not x)
+    both = sum(1 for x, y in zip(a, b, strict=True) if x and y)
+    return {
+        "n_tasks": len(a),
+        "a_successes": only_a + both,
+        "b_successes": only_b + both,
+        "both": both,
+        "only_a": only_a,
+        "only_b": only_b,
+        "p_value": mcnemar_exact_p(only_a, only_b),
+    }
 
 
 def keypoint_coverage(keypoints_rc: np.ndarray, beads_rc: np.ndarray, radius: float) -> tuple[float, float]:
