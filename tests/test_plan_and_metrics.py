@@ -168,6 +168,20 @@ def test_results_writer(tmp_path):
     md = results_markdown(with_gt, {})
     assert "| Graph-Transporter, simulator keypoints (diagnostic) | paper | n/a | n/a | n/a | n/a |" in md
     assert "| Graph-Transporter, simulator keypoints (diagnostic) | ours | 0.020 | 0.010 |" in md
+    assert "## Paired" not in md  # no per-task successes, no paired table
+
+
+def test_results_markdown_pairs_models_task_by_task():
+    results = _fake_results()
+    graph = [True] * 9 + [False]
+    results["graph_transporter"]["rope"]["episode_successes"] = graph
+    results["baseline"]["rope"] = {"success_rate": 0.3, "n_tasks": 10, "successes": 3,
+                                   "episode_successes": [True] * 2 + [False] * 7 + [True]}
+    md = results_markdown(results, {})
+    assert "## Paired against Graph-Transporter" in md
+    p = mcnemar_exact_p(1, 7)
+    assert f"| Transporter without graph | rope | 1 | 7 | {p:.3f} |" in md
+    assert "| Transporter without graph | ring |" not in md  # nothing to pair on the ring
 
 
 def test_summarize_eval_counts_actions_from_rewards():

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from lerobot_graph_transporter.evaluation.metrics import wilson_interval
+from lerobot_graph_transporter.evaluation.metrics import paired_success, wilson_interval
 
 MODELS = ("graph_transporter", "baseline", "ground_truth_keypoints")
 OBJECTS = ("rope", "ring")
@@ -120,6 +120,7 @@ def results_markdown(ours: dict, context: dict) -> str:
                 else f"| {MODEL_TITLES[model]} | {obj} | {_fmt(PAPER[model][obj]['success_rate'], True)} | "
                 f"{_fmt(o['success_rate'], True)} | {100 * lo:.0f}-{100 * hi:.0f} % | {o['n_tasks']} | n/a |"
             )
+    lines += _paired_lines(ours)
     notes = context.get("notes")
     if notes:
         lines += ["", "## Notes", "", notes]
@@ -127,6 +128,37 @@ def results_markdown(ours: dict, context: dict) -> str:
     if figures:
         lines += ["", "## Figures", ""] + [f"![{Path(f).stem}]({f})" for f in figures]
     return "\n".join(lines) + "\n"
+
+
+def _paired_lines(ours: dict, reference: str = "graph_transporter") -> list[str]:
+    """Each other model against Graph-Transporter on the same held-out tasks, task by task."""
+    rows = []
+    for model in MODELS:
+        if model == reference or model not in ours:
+            continue
+        for obj in OBJECTS:
+            a = ours[model].get(obj, {}).get("episode_successes")
+            b = ours.get(reference, {}).get(obj, {}).get("episode_successes")
+            if not a or not b or len(a) != len(b):
+                continue
+            pair = paired_success(a, b)
+            rows.append(
+                f"| {MODEL_TITLES[model]} | {obj} | {pair['only_a']} | {pair['only_b']} | "
+                f"{pair['p_value']:.3f} |"
+            )
+    if not rows:
+        return []
+    return [
+        "",
+        f"## Paired against {MODEL_TITLES[reference]} (the same held-out tasks)",
+        "",
+        "Tasks solved by only one of the two, and the two-sided exact McNemar p-value of that split "
+        "(small: unlikely to be chance).",
+        "",
+        f"| model | object | solved only by it | solved only by {MODEL_TITLES[reference]} | p |",
+        "|---|---|---|---|---|",
+        *rows,
+    ]
 
 
 def write_results(ours: dict, context: dict, results_dir: Path) -> tuple[Path, Path]:
