@@ -9,9 +9,9 @@ query between the cup and the beads) a point-to-point constraint ties the touche
 cup; releasing removes it.
 
 The motion is what makes the greedy oracle work (shared/reference/anchors.md): lift only a
-little (the object's ``ChainPhysics.lift_height``: 8 mm for the rope, 2 cm for the ring)
-at 1 mm per 240 Hz step, move at 2 mm per step, lower at 1 mm per step, then let the chain
-settle and stop as soon as it is still.
+little (the object's ``ChainPhysics.lift_height``, 2 cm for both) at 1 mm per 240 Hz step,
+move at 2 mm per step, lower at 1 mm per step, then let the chain settle and stop as soon as it
+is still.
 """
 
 from __future__ import annotations

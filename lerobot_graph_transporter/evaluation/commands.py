@@ -66,17 +66,15 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-SUMMARY_OBJECTS = ("rope", "ring")
-
-
 def _load_run(label: str, path: Path) -> dict:
     """Per-object successes of one evaluated checkpoint: an ``evaluate`` summary.json, or a folder
     holding lerobot-eval's ``rope/`` and ``ring/`` outputs (``evaluate``'s or ``reproduce``'s
     ``eval/<model>``)."""
     from lerobot_graph_transporter.evaluation.lerobot_runs import summarize_eval
+    from lerobot_graph_transporter.evaluation.results import OBJECTS
 
     if path.is_dir():
-        infos = {obj: path / obj / "eval_info.json" for obj in SUMMARY_OBJECTS}
+        infos = {obj: path / obj / "eval_info.json" for obj in OBJECTS}
         missing = [str(p) for p in infos.values() if not p.is_file()]
         if missing:
             raise ValueError(f"{label}: {path} is not a lerobot-eval folder (missing {', '.join(missing)})")
@@ -84,7 +82,7 @@ def _load_run(label: str, path: Path) -> dict:
     if not path.is_file():
         raise ValueError(f"{label}: no such file or folder {path}")
     summary = json.loads(path.read_text())
-    for obj in SUMMARY_OBJECTS:
+    for obj in OBJECTS:
         if "episode_successes" not in summary.get(obj, {}):
             raise ValueError(f"{label}: {path} has no per-task successes for {obj} (not a summary.json?)")
     return summary
@@ -92,6 +90,7 @@ def _load_run(label: str, path: Path) -> dict:
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     from lerobot_graph_transporter.evaluation.metrics import paired_success
+    from lerobot_graph_transporter.evaluation.results import OBJECTS
 
     runs: dict[str, dict] = {}
     for run in args.runs:
@@ -114,7 +113,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         "| object | run | success | solved only by it | solved only by the reference | p |",
         "|---|---|---|---|---|---|",
     ]
-    for obj in SUMMARY_OBJECTS:
+    for obj in OBJECTS:
         base = ref[obj]["episode_successes"]
         lines.append(f"| {obj} | {ref_label} (reference) | {sum(base)} / {len(base)} | | | |")
         for label, other in others:
