@@ -1,6 +1,7 @@
 """Task plan bookkeeping and the paper's metrics (pure functions, no simulation)."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -238,3 +239,20 @@ def test_keypoint_coverage_on_hand_made_points():
         keypoint_coverage(beads[:, :1], beads, radius=1.0)
     with pytest.raises(ValueError):
         keypoint_coverage(beads, beads, radius=0.0)
+
+
+def test_pipeline_flags_override_only_what_is_given(monkeypatch, tmp_path, capsys):
+    from lerobot_graph_transporter.cli import main as cli_main
+    from lerobot_graph_transporter.evaluation import reproduce as reproduce_module
+
+    seen = []
+    monkeypatch.setattr(reproduce_module, "reproduce", lambda out, preset, name, *a, **k: seen.append(preset))
+    dirs = ["--output-dir", str(tmp_path), "--results-dir", str(tmp_path)]
+    assert cli_main(["reproduce", "--steps", "7", *dirs]) == 0
+    assert cli_main(["demo", "--output-dir", str(tmp_path)]) == 0
+    paper, demo = reproduce_module.PRESETS["paper"], reproduce_module.PRESETS["demo"]
+    assert seen[0] == replace(paper, steps=7)
+    assert seen[1] == demo
+    with pytest.raises(SystemExit):
+        cli_main(["reproduce", "--help"])
+    assert f"paper {paper.steps}" in capsys.readouterr().out

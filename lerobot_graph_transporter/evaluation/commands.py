@@ -132,15 +132,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 def _reproduce(args: argparse.Namespace, preset_name: str) -> int:
     from lerobot_graph_transporter.evaluation.reproduce import preset_with_overrides, reproduce
 
-    preset = preset_with_overrides(
-        preset_name,
-        tasks_per_object=args.tasks_per_object,
-        steps=args.steps,
-        batch_size=args.batch_size,
-        eval_episodes=args.eval_episodes,
-        workers=args.workers,
-        detector_steps=args.detector_steps,
-    )
+    overrides = {field: getattr(args, field, None) for field in PRESET_FLAGS.values()}
+    preset = preset_with_overrides(preset_name, **overrides)
     output_dir = args.output_dir or DEFAULT_OUTPUT[preset_name]
     results_dir = args.results_dir or (Path("docs") if preset_name == "paper" else output_dir)
     models = ("graph_transporter", "baseline")
@@ -151,15 +144,39 @@ def _reproduce(args: argparse.Namespace, preset_name: str) -> int:
     return 0
 
 
+# Pipeline flags whose default comes from the preset (flag -> Preset field). Unset flags stay off
+# the namespace (argparse.SUPPRESS), so --help shows the presets' values, not "None".
+PRESET_FLAGS = {
+    "--tasks-per-object": "tasks_per_object",
+    "--steps": "steps",
+    "--batch-size": "batch_size",
+    "--eval-episodes": "eval_episodes",
+    "--detector-steps": "detector_steps",
+    "--workers": "workers",
+}
+_PRESET_FLAG_HELP = {
+    "tasks_per_object": "demonstration tasks per object",
+    "steps": "training steps per model",
+    "batch_size": "training batch size",
+    "eval_episodes": "held-out tasks per object",
+    "detector_steps": "keypoint detector pretraining steps",
+    "workers": "simulation processes for generation",
+}
+
+
 def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
+    from lerobot_graph_transporter.evaluation.reproduce import PRESETS
+
     p.add_argument("--output-dir", type=Path, default=None, help="where data, checkpoints and logs go")
     p.add_argument("--results-dir", type=Path, default=None, help="where results.md/json and figures go")
-    p.add_argument("--tasks-per-object", type=int, default=None, help="override the preset")
-    p.add_argument("--steps", type=int, default=None, help="training steps per model")
-    p.add_argument("--batch-size", type=int, default=None, help="training batch size")
-    p.add_argument("--eval-episodes", type=int, default=None, help="held-out tasks per object")
-    p.add_argument("--detector-steps", type=int, default=None, help="keypoint detector pretraining steps")
-    p.add_argument("--workers", type=int, default=None, help="simulation processes for generation")
+    for flag, field in PRESET_FLAGS.items():
+        values = ", ".join(f"{name} {getattr(preset, field)}" for name, preset in PRESETS.items())
+        p.add_argument(
+            flag,
+            type=int,
+            default=argparse.SUPPRESS,
+            help=f"{_PRESET_FLAG_HELP[field]} (default: the preset's; {values})",
+        )
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument(
         "--with-ground-truth-keypoints",
@@ -234,7 +251,13 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--preset", choices=["paper", "demo"], default="paper")
+    p.add_argument(
+        "--preset",
+        choices=["paper", "demo"],
+        default="paper",
+        help="paper: the paper's experiment (1000 tasks, 100 held-out tasks per object); demo: the "
+        "README's small embedded run",
+    )
     _add_pipeline_args(p)
     p.set_defaults(handler=lambda a: _reproduce(a, a.preset))
 
