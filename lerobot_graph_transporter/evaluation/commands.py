@@ -132,7 +132,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 def _reproduce(args: argparse.Namespace, preset_name: str) -> int:
     from lerobot_graph_transporter.evaluation.reproduce import preset_with_overrides, reproduce
 
-    overrides = {field: getattr(args, field, None) for field in PRESET_FLAGS.values()}
+    overrides = {field: getattr(args, field, None) for field, _ in PRESET_FLAGS.values()}
     preset = preset_with_overrides(preset_name, **overrides)
     output_dir = args.output_dir or DEFAULT_OUTPUT[preset_name]
     results_dir = args.results_dir or (Path("docs") if preset_name == "paper" else output_dir)
@@ -144,23 +144,15 @@ def _reproduce(args: argparse.Namespace, preset_name: str) -> int:
     return 0
 
 
-# Pipeline flags whose default comes from the preset (flag -> Preset field). Unset flags stay off
-# the namespace (argparse.SUPPRESS), so --help shows the presets' values, not "None".
+# Pipeline flags whose default comes from the preset: flag -> (Preset field, help). Unset flags
+# stay off the namespace (argparse.SUPPRESS), so --help shows the presets' values, not "None".
 PRESET_FLAGS = {
-    "--tasks-per-object": "tasks_per_object",
-    "--steps": "steps",
-    "--batch-size": "batch_size",
-    "--eval-episodes": "eval_episodes",
-    "--detector-steps": "detector_steps",
-    "--workers": "workers",
-}
-_PRESET_FLAG_HELP = {
-    "tasks_per_object": "demonstration tasks per object",
-    "steps": "training steps per model",
-    "batch_size": "training batch size",
-    "eval_episodes": "held-out tasks per object",
-    "detector_steps": "keypoint detector pretraining steps",
-    "workers": "simulation processes for generation",
+    "--tasks-per-object": ("tasks_per_object", "demonstration tasks per object"),
+    "--steps": ("steps", "training steps per model"),
+    "--batch-size": ("batch_size", "training batch size"),
+    "--eval-episodes": ("eval_episodes", "held-out tasks per object"),
+    "--detector-steps": ("detector_steps", "keypoint detector pretraining steps"),
+    "--workers": ("workers", "simulation processes for generation"),
 }
 
 
@@ -169,14 +161,10 @@ def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--output-dir", type=Path, default=None, help="where data, checkpoints and logs go")
     p.add_argument("--results-dir", type=Path, default=None, help="where results.md/json and figures go")
-    for flag, field in PRESET_FLAGS.items():
+    for flag, (field, text) in PRESET_FLAGS.items():
         values = ", ".join(f"{name} {getattr(preset, field)}" for name, preset in PRESETS.items())
-        p.add_argument(
-            flag,
-            type=int,
-            default=argparse.SUPPRESS,
-            help=f"{_PRESET_FLAG_HELP[field]} (default: the preset's; {values})",
-        )
+        help_text = f"{text} (default: the preset's; {values})"
+        p.add_argument(flag, type=int, default=argparse.SUPPRESS, help=help_text)
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument(
         "--with-ground-truth-keypoints",
@@ -255,8 +243,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "--preset",
         choices=["paper", "demo"],
         default="paper",
-        help="paper: the paper's experiment (1000 tasks, 100 held-out tasks per object); demo: the "
-        "README's small embedded run",
+        help="paper: the paper's experiment; demo: the README's small embedded run (their values "
+        "are listed with each flag below)",
     )
     _add_pipeline_args(p)
     p.set_defaults(handler=lambda a: _reproduce(a, a.preset))
