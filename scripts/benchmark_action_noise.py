@@ -16,12 +16,12 @@ import argparse
 import time
 
 import numpy as np
+from gym_deformable import MAX_EPISODE_STEPS as MAX_ACTIONS
 from gym_deformable import camera
 from gym_deformable.env import DeformableEnv
 from tqdm.auto import tqdm
 
-MAX_ACTIONS = 20
-EVAL_SEED = 100_000
+from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED
 
 
 def degrade(action: np.ndarray, noise_px: float, rng: np.random.Generator) -> np.ndarray:

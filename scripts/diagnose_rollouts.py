@@ -18,9 +18,9 @@ import json
 from pathlib import Path
 
 import numpy as np
+from gym_deformable import MAX_EPISODE_STEPS as MAX_ACTIONS
 
-EVAL_SEED = 100_000
-MAX_ACTIONS = 20
+from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED
 
 
 def rollout(policy, preprocessor, postprocessor, env, seed: int) -> dict:
@@ -72,16 +72,12 @@ def main() -> None:
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
 
-    import gym_deformable  # noqa: F401  (registers the env ids)
     import gymnasium as gym
-    from lerobot.policies.factory import make_pre_post_processors
     from tqdm.auto import tqdm
 
-    from lerobot_graph_transporter.modeling_graph_transporter import GraphTransporterPolicy
+    from lerobot_graph_transporter.evaluation.imitation import load_policy
 
-    policy = GraphTransporterPolicy.from_pretrained(args.policy_path)
-    policy.eval()
-    preprocessor, postprocessor = make_pre_post_processors(policy.config, pretrained_path=args.policy_path)
+    policy, preprocessor, postprocessor = load_policy(args.policy_path)
     env = gym.make(f"gym_deformable/{args.task}")
     episodes = [
         rollout(policy, preprocessor, postprocessor, env, EVAL_SEED + k)

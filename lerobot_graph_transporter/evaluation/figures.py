@@ -82,7 +82,7 @@ def keypoints_and_heatmaps(
     from lerobot_graph_transporter.evaluation.imitation import load_policy
 
     plt = _plt()
-    policy, preprocessor = load_policy(checkpoint, device)
+    policy, preprocessor, _ = load_policy(checkpoint, device)
     test = episodes_of(root, "test") or episodes_of(root)
     dataset = LeRobotDataset(repo_id, root=root, episodes=test[:n], video_backend=VIDEO_BACKEND)
     items = [dataset[int(i)] for i in np.linspace(0, len(dataset) - 1, min(n, len(dataset))).astype(int)]

@@ -13,7 +13,8 @@ from lerobot_graph_transporter.evaluation.metrics import imitation_error
 
 
 def load_policy(path: str | Path, device: str = "cpu"):
-    """A checkpoint folder (``.../pretrained_model``) or a Hub repo id, with its preprocessor."""
+    """A checkpoint folder (``.../pretrained_model``) or a Hub repo id, with its pre- and
+    postprocessor (the latter turns the policy's output into env actions)."""
     from lerobot.policies.factory import make_pre_post_processors
 
     from lerobot_graph_transporter.modeling_graph_transporter import GraphTransporterPolicy
@@ -21,12 +22,12 @@ def load_policy(path: str | Path, device: str = "cpu"):
     policy = GraphTransporterPolicy.from_pretrained(str(path))
     policy.config.device = device
     policy.to(device).eval()
-    preprocessor, _ = make_pre_post_processors(
+    preprocessor, postprocessor = make_pre_post_processors(
         policy.config,
         pretrained_path=str(path),
         preprocessor_overrides={"device_processor": {"device": device}},
     )
-    return policy, preprocessor
+    return policy, preprocessor, postprocessor
 
 
 @torch.no_grad()
@@ -47,7 +48,7 @@ def evaluate_imitation(
     episode_object = {e["episode_index"]: e["object"] for e in sidecar["episodes"] if e["split"] == split}
     if not episode_object:
         raise ValueError(f"{root} has no episodes in split {split!r}")
-    policy, preprocessor = load_policy(policy_path, device)
+    policy, preprocessor, _ = load_policy(policy_path, device)
     dataset = LeRobotDataset(
         repo_id, root=root, episodes=sorted(episode_object), video_backend=VIDEO_BACKEND
     )
