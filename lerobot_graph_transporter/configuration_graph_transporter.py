@@ -36,6 +36,9 @@ class GraphTransporterConfig(PreTrainedConfig):
             offset from the pick point, so the place-kernel offset K_g - K_t depends on which
             part of the object is picked; the paper's offset is the same for every pick, which
             leaves a straight rope's two ends interchangeable (docs/design.md).
+        keypoint_masks: The paper's masks (default True): the pick map is multiplied by M_t and
+            the place map by M_g. False is an ablation, not in the paper: the graph's place-kernel
+            offset stays and the masks go. With ``use_graph=False`` there are no masks either way.
         mask_std: Standard deviation of the Gaussian masks M_t and M_g, in the [-1, 1]
             normalised image frame (the authors' code: inverse std 10, i.e. 0.1).
         crop_size: Side of the query crop and of the place kernel, in pixels. The paper's 64 px
@@ -78,6 +81,7 @@ class GraphTransporterConfig(PreTrainedConfig):
     num_keypoints: int = 16
     knn: int = 2
     pick_relative_graph: bool = False
+    keypoint_masks: bool = True
     mask_std: float = 0.1
     crop_size: int = 32
     fcn_width: int = 16

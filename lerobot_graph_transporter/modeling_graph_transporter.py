@@ -89,6 +89,7 @@ class GraphTransporterPolicy(PreTrainedPolicy):
             use_graph=config.use_graph,
             knn=config.knn,
             pick_relative_graph=config.pick_relative_graph,
+            use_masks=config.keypoint_masks,
         )
         self.detector: KeypointDetector | None = None
         if config.use_graph and config.keypoint_source == "learned":

@@ -22,12 +22,27 @@ find_python() {
   return 1
 }
 
+# The first install needs several GB (PyPI's torch for Linux is a CUDA build, about 5 GB in the
+# venv, plus pip's cache): say so before starting instead of failing half-way on a full disk.
+check_free_space() {
+  local need_gb="${GT_MIN_FREE_GB:-8}" dir free_kb
+  dir="$(dirname "$VENV")"; mkdir -p "$dir"
+  free_kb="$(df -Pk "$dir" | awk 'NR == 2 {print $4}')"
+  if [ -n "$free_kb" ] && [ "$free_kb" -lt $((need_gb * 1024 * 1024)) ]; then
+    echo "error: $((free_kb / 1024)) MB free under $dir; installing needs about ${need_gb} GB" \
+      "(set GT_MIN_FREE_GB to change the check). Free some space and rerun." >&2
+    exit 1
+  fi
+}
+
+STAMP="$VENV/.installed-$(cat pyproject.toml | sha1sum | cut -c1-12)"
+[ -f "$STAMP" ] || check_free_space
+
 if [ ! -x "$VENV/bin/python" ]; then
   PY="$(find_python)" || { echo "error: Python >= 3.12 not found (LeRobot 0.6 needs it). Install it, e.g. 'pyenv install 3.12'." >&2; exit 1; }
   echo "[setup] creating $VENV with $PY"
   "$PY" -m venv "$VENV"
 fi
-STAMP="$VENV/.installed-$(cat pyproject.toml | sha1sum | cut -c1-12)"
 if [ ! -f "$STAMP" ]; then
   echo "[setup] installing the project and its dependencies (first time: several minutes)"
   "$VENV/bin/python" -m pip install -q --upgrade pip

@@ -280,3 +280,21 @@ def test_overfit_four_frames(use_graph):
     pick_rc, place_rc, _, _ = net.predict(cur, goal, kpc, kpg)
     assert torch.equal(pick_rc, pick_t)
     assert torch.equal(place_rc, place_t)
+
+
+def test_without_masks_the_graph_offset_stays_and_the_masks_go():
+    torch.manual_seed(0)
+    masked = _small()
+    _randomise_encoders(masked)
+    unmasked = _small(use_masks=False)
+    unmasked.load_state_dict(masked.state_dict())  # same weights: only the masks differ
+    cur, goal, kpc, kpg, pick = _inputs(2)
+    pick_map, query, key = unmasked.feature_maps(cur, goal)
+    pick_logits, place_logits = unmasked(cur, goal, kpc, kpg, pick)
+    assert torch.equal(pick_logits, pick_map)
+    kernel = crop_around(query, pick, 8) + unmasked.encoder_g(kpg) - unmasked.encoder_t(kpc)
+    assert torch.allclose(place_logits, cross_correlate(key, kernel), atol=1e-6)
+    masked_pick, masked_place = masked(cur, goal, kpc, kpg, pick)
+    assert torch.allclose(masked_pick, pick_map * gaussian_mask(kpc, 32, 32, 10.0))
+    assert torch.allclose(masked_place, place_logits * gaussian_mask(kpg, 32, 32, 10.0), atol=1e-6)
+    assert not torch.allclose(masked_place, place_logits)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
 import tomllib
 from pathlib import Path
 
@@ -47,3 +49,15 @@ def test_cli_help_lists_every_command(capsys):
     commands = ("generate", "episodes", "merge", "pretrain-detector", "export-detector", "imitation")
     for command in (*commands, "evaluate", "reproduce", "demo"):
         assert command in out
+
+
+def test_bootstrap_refuses_to_start_an_install_without_disk_space(tmp_path):
+    venv = tmp_path / "env" / "venv"
+    env = {**os.environ, "GT_VENV": str(venv), "GT_MIN_FREE_GB": str(10**9)}  # an exabyte
+    done = subprocess.run(
+        ["bash", str(ROOT / "scripts" / "bootstrap.sh"), "test"],
+        env=env, capture_output=True, text=True, timeout=60,
+    )
+    assert done.returncode == 1
+    assert "MB free under" in done.stderr and "GT_MIN_FREE_GB" in done.stderr
+    assert not venv.exists()  # stopped before creating anything

@@ -169,6 +169,19 @@ def test_pick_relative_graph_policy_trains_and_round_trips(tmp_path):
     assert torch.equal(policy.select_action(_batch(2)), loaded.select_action(_batch(2)))
 
 
+def test_mask_ablation_reaches_the_net_and_round_trips(tmp_path):
+    torch.manual_seed(0)
+    policy = GraphTransporterPolicy(small_config(keypoint_masks=False))
+    assert policy.net.use_graph and not policy.net.use_masks
+    loss, _ = policy.forward(_batch(2, two_steps=True))
+    loss.backward()
+    assert policy.net.encoder_g.dense.weight.grad.abs().sum() > 0  # the graph still learns
+    policy.save_pretrained(tmp_path / "ckpt")
+    loaded = GraphTransporterPolicy.from_pretrained(tmp_path / "ckpt")
+    assert loaded.config.keypoint_masks is False and not loaded.net.use_masks
+    assert GraphTransporterPolicy(small_config()).net.use_masks  # the paper's masks by default
+
+
 def test_training_is_deterministic_with_a_seed():
     def one_step():
         torch.manual_seed(7)

@@ -125,6 +125,8 @@ class GraphTransporterNet(nn.Module):
     no graph offsets, keypoints ignored. ``pick_relative_graph=True`` (not in the paper) also
     gives every vertex of both graphs its offset from the pick point, so that K_g - K_t can
     depend on which part of the object is picked; in the paper it is the same for every pick.
+    ``use_masks=False`` (not in the paper, an ablation) keeps the graph offsets and drops M_t and
+    M_g, to tell which of the two parts of the graph model moves its results.
     """
 
     def __init__(
@@ -140,10 +142,12 @@ class GraphTransporterNet(nn.Module):
         image_channels: int = 3,
         knn: int = 2,
         pick_relative_graph: bool = False,
+        use_masks: bool = True,
     ) -> None:
         super().__init__()
         self.num_keypoints = num_keypoints
         self.pick_relative_graph = pick_relative_graph
+        self.use_masks = use_masks
         self.crop_size = crop_size
         self.mask_inv_std = mask_inv_std
         self.use_graph = use_graph
@@ -180,8 +184,8 @@ class GraphTransporterNet(nn.Module):
         return gaussian_mask(keypoints, height, width, self.mask_inv_std)
 
     def pick_logits(self, pick_map: Tensor, kp_current: Tensor | None) -> Tensor:
-        """Mask the raw pick map with M_t (graph model) or pass it through (baseline)."""
-        if not self.use_graph:
+        """Mask the raw pick map with M_t (graph model) or pass it through (baseline, no masks)."""
+        if not (self.use_graph and self.use_masks):
             return pick_map
         kp_current = self._require(kp_current, "kp_current")
         return pick_map * self.mask(kp_current, *pick_map.shape[-2:])
@@ -213,7 +217,7 @@ class GraphTransporterNet(nn.Module):
         """Correlate the key map with the place kernel, then mask with M_g (graph model)."""
         kernel = self.place_kernel(query, pick_rc, kp_current, kp_goal)
         logits = cross_correlate(key, kernel)
-        if self.use_graph:
+        if self.use_graph and self.use_masks:
             logits = logits * self.mask(self._require(kp_goal, "kp_goal"), *logits.shape[-2:])
         return logits
 
