@@ -91,8 +91,8 @@ def _add_episodes(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("--root", type=Path, default=DEFAULT_ROOT, help="dataset folder")
-    p.add_argument("--split", choices=["train", "val", "test"], default=None)
-    p.add_argument("--object", choices=["rope", "ring"], default=None)
+    p.add_argument("--split", choices=["train", "val", "test"], help="only this split (default: all)")
+    p.add_argument("--object", choices=["rope", "ring"], help="only this object (default: both)")
 
 
 def _cmd_episodes(args: argparse.Namespace) -> int:

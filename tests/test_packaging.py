@@ -61,3 +61,18 @@ def test_bootstrap_refuses_to_start_an_install_without_disk_space(tmp_path):
     assert done.returncode == 1
     assert "MB free under" in done.stderr and "GT_MIN_FREE_GB" in done.stderr
     assert not venv.exists()  # stopped before creating anything
+
+
+def test_every_command_line_option_explains_itself():
+    import argparse
+
+    from lerobot_graph_transporter.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    undocumented = [
+        f"{name} {action.option_strings[0]}"
+        for name, parser in sub.choices.items()
+        for action in parser._actions
+        if action.option_strings and not action.help
+    ]
+    assert undocumented == []

@@ -174,6 +174,19 @@ def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_dataset_arguments(p: argparse.ArgumentParser) -> None:
+    """The dataset whose split the imitation error is measured on (imitation and evaluate)."""
+    p.add_argument(
+        "--dataset.root", dest="dataset_root", type=Path, required=True,
+        help="dataset folder written by `graph-transporter generate`",
+    )
+    p.add_argument(
+        "--dataset.repo_id", dest="dataset_repo_id", default="local/graph_transporter_demos",
+        help="that dataset's repo id (user/name)",
+    )
+    p.add_argument("--split", default="test", choices=["train", "val", "test"], help="split to measure on")
+
+
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "imitation",
@@ -182,11 +195,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--policy.path", dest="policy_path", required=True, help="checkpoint folder or Hub id")
-    p.add_argument("--dataset.root", dest="dataset_root", type=Path, required=True)
-    p.add_argument("--dataset.repo_id", dest="dataset_repo_id", default="local/graph_transporter_demos")
-    p.add_argument("--split", default="test", choices=["train", "val", "test"])
-    p.add_argument("--batch-size", type=int, default=16)
-    p.add_argument("--device", default="cpu")
+    _add_dataset_arguments(p)
+    p.add_argument("--batch-size", type=int, default=16, help="frames per forward pass")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--output", default=None, help="also write the errors as JSON here")
     p.set_defaults(handler=_cmd_imitation)
 
@@ -203,14 +214,12 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--policy.path", dest="policy_path", type=Path, required=True, help="checkpoint folder")
-    p.add_argument("--dataset.root", dest="dataset_root", type=Path, required=True)
-    p.add_argument("--dataset.repo_id", dest="dataset_repo_id", default="local/graph_transporter_demos")
+    _add_dataset_arguments(p)
     p.add_argument("--output-dir", type=Path, required=True, help="where the measurements are kept")
-    p.add_argument("--split", default="test", choices=["train", "val", "test"])
     p.add_argument("--eval-episodes", type=int, default=100, help="held-out tasks per object")
     p.add_argument("--seed", type=int, default=EVAL_SEED, help="seed of the first held-out task")
     p.add_argument("--eval-batch-size", type=int, default=2, help="envs lerobot-eval runs in parallel")
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.set_defaults(handler=_cmd_evaluate)
 
     p = sub.add_parser(
