@@ -283,7 +283,6 @@ def test_overfit_four_frames(use_graph):
 
 
 def test_without_masks_the_graph_offset_stays_and_the_masks_go():
-    torch.manual_seed(0)
     masked = _small()
     _randomise_encoders(masked)
     unmasked = _small(use_masks=False)

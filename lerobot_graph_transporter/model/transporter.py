@@ -147,7 +147,7 @@ class GraphTransporterNet(nn.Module):
         super().__init__()
         self.num_keypoints = num_keypoints
         self.pick_relative_graph = pick_relative_graph
-        self.use_masks = use_masks
+        self.use_masks = use_masks and use_graph  # the baseline has no keypoints to mask with
         self.crop_size = crop_size
         self.mask_inv_std = mask_inv_std
         self.use_graph = use_graph
@@ -185,7 +185,7 @@ class GraphTransporterNet(nn.Module):
 
     def pick_logits(self, pick_map: Tensor, kp_current: Tensor | None) -> Tensor:
         """Mask the raw pick map with M_t (graph model) or pass it through (baseline, no masks)."""
-        if not (self.use_graph and self.use_masks):
+        if not self.use_masks:
             return pick_map
         kp_current = self._require(kp_current, "kp_current")
         return pick_map * self.mask(kp_current, *pick_map.shape[-2:])
@@ -217,7 +217,7 @@ class GraphTransporterNet(nn.Module):
         """Correlate the key map with the place kernel, then mask with M_g (graph model)."""
         kernel = self.place_kernel(query, pick_rc, kp_current, kp_goal)
         logits = cross_correlate(key, kernel)
-        if self.use_graph and self.use_masks:
+        if self.use_masks:
             logits = logits * self.mask(self._require(kp_goal, "kp_goal"), *logits.shape[-2:])
         return logits
 
