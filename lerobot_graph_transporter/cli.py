@@ -23,7 +23,6 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
             "object, split 400/50/50. Interrupted runs resume where they stopped when the same "
             "command is run again."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--root", type=Path, default=DEFAULT_ROOT, help="dataset folder")
     p.add_argument("--repo-id", default=DEFAULT_REPO_ID, help="dataset repo id (user/name)")
@@ -168,7 +167,6 @@ def _add_pretrain_detector(sub: argparse._SubParsersAction) -> None:
             ".safetensors plus a .json report (loss, keypoint coverage on the val split), and print "
             "the lerobot-train flags that use it frozen. Interrupted runs resume."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--root", type=Path, default=DEFAULT_ROOT, help="dataset folder")
     p.add_argument("--repo-id", default=DEFAULT_REPO_ID, help="dataset repo id (user/name)")
@@ -206,6 +204,15 @@ def _cmd_pretrain_detector(args: argparse.Namespace) -> int:
     return 0
 
 
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows defaults, but not the meaningless "(default: None)" of required or unset options."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if action.required or action.default is None:
+            return action.help
+        return super()._get_help_string(action)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="graph-transporter",
@@ -224,6 +231,8 @@ def build_parser() -> argparse.ArgumentParser:
     from lerobot_graph_transporter.evaluation import commands as eval_commands
 
     eval_commands.add_parsers(sub)
+    for command in sub.choices.values():
+        command.formatter_class = HelpFormatter
     return parser
 
 

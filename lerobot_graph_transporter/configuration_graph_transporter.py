@@ -39,6 +39,10 @@ class GraphTransporterConfig(PreTrainedConfig):
         keypoint_masks: The paper's masks (default True): the pick map is multiplied by M_t and
             the place map by M_g. False is an ablation, not in the paper: the graph's place-kernel
             offset stays and the masks go. With ``use_graph=False`` there are no masks either way.
+        graph_offset: The paper's graph offset (default True): the place kernel is the query crop
+            plus K_g - K_t from the two graph encoders. False is the other half of that ablation,
+            not in the paper: the masks stay, the offset and its encoders go. It cannot be False
+            together with ``keypoint_masks`` (that is the baseline, ``use_graph=False``).
         mask_std: Standard deviation of the Gaussian masks M_t and M_g, in the [-1, 1]
             normalised image frame (the authors' code: inverse std 10, i.e. 0.1).
         crop_size: Side of the query crop and of the place kernel, in pixels. The paper's 64 px
@@ -82,6 +86,7 @@ class GraphTransporterConfig(PreTrainedConfig):
     knn: int = 2
     pick_relative_graph: bool = False
     keypoint_masks: bool = True
+    graph_offset: bool = True
     mask_std: float = 0.1
     crop_size: int = 32
     fcn_width: int = 16
@@ -135,6 +140,13 @@ class GraphTransporterConfig(PreTrainedConfig):
         for name, value in positive_ints.items():
             if not isinstance(value, int) or value <= 0:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if self.use_graph and not (self.keypoint_masks or self.graph_offset):
+            raise ValueError(
+                "keypoint_masks=false with graph_offset=false leaves nothing of the graph: "
+                "that is the paper's baseline, use_graph=false (which also skips the keypoints)"
+            )
+        if self.pick_relative_graph and not self.graph_offset:
+            raise ValueError("pick_relative_graph changes the graph offset; it needs graph_offset=true")
         if self.knn >= self.num_keypoints:
             raise ValueError(f"knn ({self.knn}) must be smaller than num_keypoints ({self.num_keypoints})")
         if self.crop_size % 2:

@@ -90,6 +90,7 @@ class GraphTransporterPolicy(PreTrainedPolicy):
             knn=config.knn,
             pick_relative_graph=config.pick_relative_graph,
             use_masks=config.keypoint_masks,
+            use_offset=config.graph_offset,
         )
         self.detector: KeypointDetector | None = None
         if config.use_graph and config.keypoint_source == "learned":

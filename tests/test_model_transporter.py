@@ -297,3 +297,24 @@ def test_without_masks_the_graph_offset_stays_and_the_masks_go():
     assert torch.allclose(masked_pick, pick_map * gaussian_mask(kpc, 32, 32, 10.0))
     assert torch.allclose(masked_place, place_logits * gaussian_mask(kpg, 32, 32, 10.0), atol=1e-6)
     assert not torch.allclose(masked_place, place_logits)
+
+
+def test_without_the_offset_the_masks_stay_and_the_kernel_is_the_crop():
+    with_offset = _small()
+    _randomise_encoders(with_offset)
+    no_offset = _small(use_offset=False)
+    assert no_offset.encoder_t is None and no_offset.encoder_g is None
+    # Same FCN weights: only the offset differs.
+    no_offset.load_state_dict(
+        {k: v for k, v in with_offset.state_dict().items() if not k.startswith("encoder_")}
+    )
+    cur, goal, kpc, kpg, pick = _inputs(2)
+    pick_map, query, key = no_offset.feature_maps(cur, goal)
+    pick_logits, place_logits = no_offset(cur, goal, kpc, kpg, pick)
+    assert torch.allclose(pick_logits, pick_map * gaussian_mask(kpc, 32, 32, 10.0))
+    plain = cross_correlate(key, crop_around(query, pick, 8)) * gaussian_mask(kpg, 32, 32, 10.0)
+    assert torch.allclose(place_logits, plain, atol=1e-6)
+    _, offset_place = with_offset(cur, goal, kpc, kpg, pick)
+    assert not torch.allclose(offset_place, place_logits)
+    with pytest.raises(ValueError, match="kp_goal"):
+        no_offset(cur, goal, kpc, None, pick)  # the masks still need the goal keypoints

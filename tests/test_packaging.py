@@ -76,3 +76,17 @@ def test_every_command_line_option_explains_itself():
         if action.option_strings and not action.help
     ]
     assert undocumented == []
+
+
+def test_help_shows_real_defaults_only():
+    """Every subcommand's --help names its defaults, never a required option's "(default: None)"."""
+    import argparse
+
+    from lerobot_graph_transporter.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    pages = {name: parser.format_help() for name, parser in sub.choices.items()}
+    assert not [name for name, page in pages.items() if "(default: None)" in page]
+    assert "(default: 1500)" in pages["pretrain-detector"]  # an optional option keeps its default
+    output = next(a for a in sub.choices["pretrain-detector"]._actions if "--output" in a.option_strings)
+    assert output.required and "the .safetensors file to write\n" in pages["pretrain-detector"]

@@ -75,6 +75,8 @@ def test_plugin_is_found_by_lerobots_discovery():
         ({"optimizer_lr": -1.0}, "optimizer_lr"),
         ({"detector_lr": 0.0}, "detector_lr"),
         ({"augmentation_shift_px": -1}, "augmentation_shift_px"),
+        ({"keypoint_masks": False, "graph_offset": False}, "use_graph=false"),
+        ({"graph_offset": False, "pick_relative_graph": True}, "pick_relative_graph"),
     ],
 )
 def test_invalid_config_values_are_rejected(kwargs, message):
@@ -180,6 +182,21 @@ def test_mask_ablation_reaches_the_net_and_round_trips(tmp_path):
     loaded = GraphTransporterPolicy.from_pretrained(tmp_path / "ckpt")
     assert loaded.config.keypoint_masks is False and not loaded.net.use_masks
     assert GraphTransporterPolicy(small_config()).net.use_masks  # the paper's masks by default
+
+
+def test_offset_ablation_keeps_the_masks_and_drops_the_encoders(tmp_path):
+    torch.manual_seed(0)
+    policy = GraphTransporterPolicy(small_config(graph_offset=False))
+    assert policy.net.use_masks and not policy.net.use_offset
+    assert policy.net.encoder_t is None and policy.detector is not None  # keypoints still feed M_t, M_g
+    loss, _ = policy.forward(_batch(2, two_steps=True))
+    loss.backward()
+    assert next(policy.net.pick_fcn.parameters()).grad is not None
+    policy.save_pretrained(tmp_path / "ckpt")
+    loaded = GraphTransporterPolicy.from_pretrained(tmp_path / "ckpt")
+    assert loaded.config.graph_offset is False and loaded.net.encoder_t is None
+    assert torch.equal(policy.select_action(_batch(2)), loaded.select_action(_batch(2)))
+    assert GraphTransporterPolicy(small_config()).net.use_offset  # the paper's offset by default
 
 
 def test_training_is_deterministic_with_a_seed():

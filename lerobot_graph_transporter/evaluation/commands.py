@@ -192,7 +192,6 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "imitation",
         help="imitation error (the paper's Table I) of a checkpoint on a dataset split",
         description="e_pick and e_place per object: pixel distance to the oracle over the image diagonal.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--policy.path", dest="policy_path", required=True, help="checkpoint folder or Hub id")
     _add_dataset_arguments(p)
@@ -211,7 +210,6 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
             "same held-out tasks reproduce uses (seeds from --seed on). Each part is kept in --output-dir "
             "and reused, so an interrupted evaluation resumes; summary.json holds every number."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--policy.path", dest="policy_path", type=Path, required=True, help="checkpoint folder")
     _add_dataset_arguments(p)
@@ -246,7 +244,6 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
             "the test split and success with lerobot-eval on held-out tasks, and write results.md, "
             "results.json and figures. Every step resumes after an interruption."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument(
         "--preset",
@@ -262,7 +259,6 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "demo",
         help="the small embedded run of the whole pipeline (the README's first command)",
         description="reproduce --preset demo: a few dozen tasks, a short training, a few eval episodes.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     _add_pipeline_args(p)
     p.set_defaults(handler=lambda a: _reproduce(a, "demo"))

@@ -126,7 +126,9 @@ class GraphTransporterNet(nn.Module):
     gives every vertex of both graphs its offset from the pick point, so that K_g - K_t can
     depend on which part of the object is picked; in the paper it is the same for every pick.
     ``use_masks=False`` (not in the paper, an ablation) keeps the graph offsets and drops M_t and
-    M_g, to tell which of the two parts of the graph model moves its results.
+    M_g; ``use_offset=False`` (the other half of that ablation) keeps the masks and drops the
+    graph offset K_g - K_t, with no graph encoders at all. Together they tell which of the two
+    parts of the graph model moves its results.
     """
 
     def __init__(
@@ -143,11 +145,13 @@ class GraphTransporterNet(nn.Module):
         knn: int = 2,
         pick_relative_graph: bool = False,
         use_masks: bool = True,
+        use_offset: bool = True,
     ) -> None:
         super().__init__()
         self.num_keypoints = num_keypoints
         self.pick_relative_graph = pick_relative_graph
         self.use_masks = use_masks and use_graph  # the baseline has no keypoints to mask with
+        self.use_offset = use_offset and use_graph
         self.crop_size = crop_size
         self.mask_inv_std = mask_inv_std
         self.use_graph = use_graph
@@ -155,7 +159,7 @@ class GraphTransporterNet(nn.Module):
         self.pick_fcn = FCN(in_ch, 1, fcn_width, fcn_depth)
         self.query_fcn = FCN(in_ch, kernel_channels, fcn_width, fcn_depth)
         self.key_fcn = FCN(in_ch, kernel_channels, fcn_width, fcn_depth)
-        if use_graph:
+        if self.use_offset:
             vertex = 4 if pick_relative_graph else 2  # (x, y) [+ offset from the pick]
             shape = (num_keypoints, gcn_hidden, kernel_channels, crop_size, knn, vertex)
             self.encoder_t = GraphEncoder(*shape)
@@ -195,7 +199,7 @@ class GraphTransporterNet(nn.Module):
     ) -> Tensor:
         """K_s = crop(query, pick) + K_g - K_t (graph model) or the plain crop (baseline)."""
         kernel = crop_around(query, pick_rc, self.crop_size)
-        if not self.use_graph:
+        if not self.use_offset:
             return kernel
         kp_current = self._require(kp_current, "kp_current")
         kp_goal = self._require(kp_goal, "kp_goal")
