@@ -197,7 +197,7 @@ class GraphTransporterNet(nn.Module):
     def place_kernel(
         self, query: Tensor, pick_rc: Tensor, kp_current: Tensor | None, kp_goal: Tensor | None
     ) -> Tensor:
-        """K_s = crop(query, pick) + K_g - K_t (graph model) or the plain crop (baseline)."""
+        """K_s = crop(query, pick) + K_g - K_t (graph model) or the plain crop (baseline, no offset)."""
         kernel = crop_around(query, pick_rc, self.crop_size)
         if not self.use_offset:
             return kernel
