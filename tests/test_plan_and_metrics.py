@@ -1,5 +1,6 @@
 """Task plan bookkeeping and the paper's metrics (pure functions, no simulation)."""
 
+import json
 import math
 from dataclasses import replace
 
@@ -15,6 +16,8 @@ from lerobot_graph_transporter.evaluation.metrics import (
     wilson_interval,
 )
 from lerobot_graph_transporter.evaluation.results import (
+    NOTES_FILE,
+    replace_notes,
     results_json,
     results_markdown,
     write_results,
@@ -147,8 +150,6 @@ def _fake_results():
 
 def test_results_writer(tmp_path):
     json_path, md_path = write_results(_fake_results(), {"command": "graph-transporter reproduce"}, tmp_path)
-    import json
-
     data = json.loads(json_path.read_text())
     assert set(data) == {"graph_transporter", "baseline"}
     rope = data["graph_transporter"]["rope"]
@@ -183,6 +184,35 @@ def test_results_markdown_pairs_models_task_by_task():
     p = mcnemar_exact_p(1, 7)
     assert f"| Transporter without graph | rope | 1 | 7 | {p:.3f} |" in md
     assert "| Transporter without graph | ring |" not in md  # nothing to pair on the ring
+
+
+@pytest.mark.parametrize("figures", [[], ["figures/curve.png"]])
+@pytest.mark.parametrize("old_notes", ["", "### Old\n\n- first run"])
+def test_replacing_the_notes_renders_what_the_writer_would(figures, old_notes):
+    new_notes = "### What this run is\n\n- rerun\n\n## not a section of results.md\n"
+    rendered = results_markdown(_fake_results(), {"notes": old_notes, "figures": figures})
+    expected = results_markdown(_fake_results(), {"notes": new_notes.strip(), "figures": figures})
+    assert replace_notes(rendered, new_notes) == expected
+    assert replace_notes(expected, "") == results_markdown(_fake_results(), {"figures": figures})
+    assert "first run" not in replace_notes(rendered, new_notes)
+
+
+def test_reproduce_notes_only_rewrites_the_notes_and_nothing_else(monkeypatch, tmp_path, capsys):
+    from lerobot_graph_transporter.cli import main as cli_main
+    from lerobot_graph_transporter.evaluation import reproduce as reproduce_module
+
+    monkeypatch.setattr(reproduce_module, "reproduce", lambda *a, **k: pytest.fail("must not run"))
+    args = ["reproduce", "--notes-only", "--results-dir", str(tmp_path)]
+    with pytest.raises(SystemExit, match="run `graph-transporter reproduce` first"):
+        cli_main(args)
+    write_results(_fake_results(), {"notes": "old analysis"}, tmp_path)
+    with pytest.raises(SystemExit, match=NOTES_FILE):
+        cli_main(args)
+    (tmp_path / NOTES_FILE).write_text("new analysis\n")
+    assert cli_main(args) == 0
+    md = (tmp_path / "results.md").read_text()
+    assert md == results_markdown(_fake_results(), {"notes": "new analysis"})
+    assert json.loads((tmp_path / "results.json").read_text()) == results_json(_fake_results())
 
 
 def test_summarize_eval_counts_actions_from_rewards():

@@ -7,6 +7,8 @@ import argparse
 import json
 from pathlib import Path
 
+from lerobot_graph_transporter.evaluation.results import NOTES_FILE
+
 DEFAULT_OUTPUT = {"demo": Path("outputs/demo"), "paper": Path("outputs/reproduce")}
 
 
@@ -136,11 +138,26 @@ def _reproduce(args: argparse.Namespace, preset_name: str) -> int:
     preset = preset_with_overrides(preset_name, **overrides)
     output_dir = args.output_dir or DEFAULT_OUTPUT[preset_name]
     results_dir = args.results_dir or (Path("docs") if preset_name == "paper" else output_dir)
+    if getattr(args, "notes_only", False):
+        return _rewrite_notes(results_dir)
     models = ("graph_transporter", "baseline")
     if args.with_ground_truth_keypoints:
         models += ("ground_truth_keypoints",)
     reproduce(output_dir, preset, preset_name, results_dir, device=args.device, models=models)
     print(f"results written to {results_dir / 'results.md'} and {results_dir / 'results.json'}")
+    return 0
+
+
+def _rewrite_notes(results_dir: Path) -> int:
+    from lerobot_graph_transporter.evaluation.results import replace_notes
+
+    md_path, notes_path = results_dir / "results.md", results_dir / NOTES_FILE
+    if not md_path.is_file():
+        raise SystemExit(f"{md_path} does not exist: run `graph-transporter reproduce` first")
+    if not notes_path.is_file():
+        raise SystemExit(f"{notes_path} does not exist: write the notes there first")
+    md_path.write_text(replace_notes(md_path.read_text(), notes_path.read_text()))
+    print(f"{md_path}: Notes section replaced by {notes_path}")
     return 0
 
 
@@ -253,6 +270,12 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "are listed with each flag below)",
     )
     _add_pipeline_args(p)
+    p.add_argument(
+        "--notes-only",
+        action="store_true",
+        help=f"only replace the Notes section of results.md in --results-dir by the text of "
+        f"{NOTES_FILE} beside it, and exit (no data, training or evaluation)",
+    )
     p.set_defaults(handler=lambda a: _reproduce(a, a.preset))
 
     p = sub.add_parser(

@@ -24,7 +24,7 @@ from lerobot_graph_transporter.demonstrations.generate import episodes_of, gener
 from lerobot_graph_transporter.demonstrations.plan import GenerationPlan
 from lerobot_graph_transporter.evaluation import figures, lerobot_runs
 from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED, evaluate_checkpoint
-from lerobot_graph_transporter.evaluation.results import results_markdown, write_results
+from lerobot_graph_transporter.evaluation.results import NOTES_FILE, results_markdown, write_results
 from lerobot_graph_transporter.keypoint_pretraining import DetectorTraining, pretrain_detector
 
 MODEL_ARGS = {
@@ -32,8 +32,6 @@ MODEL_ARGS = {
     "baseline": ["--policy.use_graph=false"],
     "ground_truth_keypoints": ["--policy.use_graph=true", "--policy.keypoint_source=ground_truth"],
 }
-NOTES_FILE = "results_notes.md"
-"""Optional file beside results.md whose text becomes its "Notes" section."""
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,8 @@ MODEL_TITLES = {
     "baseline": "Transporter without graph",
     "ground_truth_keypoints": "Graph-Transporter, simulator keypoints (diagnostic)",
 }
+NOTES_FILE = "results_notes.md"
+"""Optional file beside results.md whose text becomes its "Notes" section."""
 _NO_PAPER = {"e_pick": None, "e_place": None, "success_rate": None, "n_tasks": None}
 
 # The paper's Table I and success rates (Deng et al. 2023, arXiv 2302.10445).
@@ -159,6 +161,20 @@ def _paired_lines(ours: dict, reference: str = "graph_transporter") -> list[str]
         "|---|---|---|---|---|",
         *rows,
     ]
+
+
+def replace_notes(markdown: str, notes: str) -> str:
+    """results.md with its "Notes" section replaced, so hand-written analysis added after a run
+    reaches the rendered file without rerunning (or keeping the outputs of) the reproduction."""
+    before, found, after = markdown.partition("\n\n## Notes\n\n")
+    figures = (after if found else markdown).find("\n\n## Figures\n")
+    if found:
+        tail = after[figures:] if figures >= 0 else "\n"
+    else:
+        before = markdown[:figures] if figures >= 0 else markdown.rstrip("\n")
+        tail = markdown[figures:] if figures >= 0 else "\n"
+    notes = notes.strip()
+    return before + (f"\n\n## Notes\n\n{notes}" if notes else "") + tail
 
 
 def write_results(ours: dict, context: dict, results_dir: Path) -> tuple[Path, Path]:
