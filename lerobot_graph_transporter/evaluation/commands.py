@@ -149,14 +149,15 @@ def _reproduce(args: argparse.Namespace, preset_name: str) -> int:
 
 
 def _rewrite_notes(results_dir: Path) -> int:
-    from lerobot_graph_transporter.evaluation.results import replace_notes
+    from lerobot_graph_transporter.evaluation.results import read_notes, replace_notes
 
     md_path, notes_path = results_dir / "results.md", results_dir / NOTES_FILE
     if not md_path.is_file():
         raise SystemExit(f"{md_path} does not exist: run `graph-transporter reproduce` first")
-    if not notes_path.is_file():
+    notes = read_notes(results_dir)
+    if notes is None:
         raise SystemExit(f"{notes_path} does not exist: write the notes there first")
-    md_path.write_text(replace_notes(md_path.read_text(), notes_path.read_text()))
+    md_path.write_text(replace_notes(md_path.read_text(), notes))
     print(f"{md_path}: Notes section replaced by {notes_path}")
     return 0
 

@@ -24,7 +24,7 @@ from lerobot_graph_transporter.demonstrations.generate import episodes_of, gener
 from lerobot_graph_transporter.demonstrations.plan import GenerationPlan
 from lerobot_graph_transporter.evaluation import figures, lerobot_runs
 from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED, evaluate_checkpoint
-from lerobot_graph_transporter.evaluation.results import NOTES_FILE, results_markdown, write_results
+from lerobot_graph_transporter.evaluation.results import read_notes, results_markdown, write_results
 from lerobot_graph_transporter.keypoint_pretraining import DetectorTraining, pretrain_detector
 
 MODEL_ARGS = {
@@ -205,9 +205,9 @@ def reproduce(
         "detector": ({"steps": preset.detector_steps, **detector_report["val"]} if detector_report else None),
         "figures": [str(p.relative_to(results_dir)) for p in figure_paths],
     }
-    notes = results_dir / NOTES_FILE
-    if notes.exists():  # hand-written analysis of the run, kept across regenerations
-        context["notes"] = notes.read_text().strip()
+    notes = read_notes(results_dir)  # hand-written analysis of the run, kept across regenerations
+    if notes:
+        context["notes"] = notes
     write_results(ours, context, results_dir)
     print(results_markdown(ours, context))
     return ours

@@ -16,6 +16,7 @@ MODEL_TITLES = {
 }
 NOTES_FILE = "results_notes.md"
 """Optional file beside results.md whose text becomes its "Notes" section."""
+NOTES_HEADING, FIGURES_HEADING = "## Notes", "## Figures"
 _NO_PAPER = {"e_pick": None, "e_place": None, "success_rate": None, "n_tasks": None}
 
 # The paper's Table I and success rates (Deng et al. 2023, arXiv 2302.10445).
@@ -125,10 +126,10 @@ def results_markdown(ours: dict, context: dict) -> str:
     lines += _paired_lines(ours)
     notes = context.get("notes")
     if notes:
-        lines += ["", "## Notes", "", notes]
+        lines += ["", NOTES_HEADING, "", notes]
     figures = context.get("figures") or []
     if figures:
-        lines += ["", "## Figures", ""] + [f"![{Path(f).stem}]({f})" for f in figures]
+        lines += ["", FIGURES_HEADING, ""] + [f"![{Path(f).stem}]({f})" for f in figures]
     return "\n".join(lines) + "\n"
 
 
@@ -163,18 +164,19 @@ def _paired_lines(ours: dict, reference: str = "graph_transporter") -> list[str]
     ]
 
 
+def read_notes(results_dir: Path) -> str | None:
+    """The hand-written analysis beside results.md (NOTES_FILE), or None when there is none."""
+    path = results_dir / NOTES_FILE
+    return path.read_text().strip() if path.is_file() else None
+
+
 def replace_notes(markdown: str, notes: str) -> str:
     """results.md with its "Notes" section replaced, so hand-written analysis added after a run
     reaches the rendered file without rerunning (or keeping the outputs of) the reproduction."""
-    before, found, after = markdown.partition("\n\n## Notes\n\n")
-    figures = (after if found else markdown).find("\n\n## Figures\n")
-    if found:
-        tail = after[figures:] if figures >= 0 else "\n"
-    else:
-        before = markdown[:figures] if figures >= 0 else markdown.rstrip("\n")
-        tail = markdown[figures:] if figures >= 0 else "\n"
+    body, found, figures = markdown.partition(f"\n\n{FIGURES_HEADING}\n")
+    head = body.partition(f"\n\n{NOTES_HEADING}\n\n")[0].rstrip("\n")
     notes = notes.strip()
-    return before + (f"\n\n## Notes\n\n{notes}" if notes else "") + tail
+    return head + (f"\n\n{NOTES_HEADING}\n\n{notes}" if notes else "") + (found + figures if found else "\n")
 
 
 def write_results(ours: dict, context: dict, results_dir: Path) -> tuple[Path, Path]:
