@@ -43,6 +43,11 @@ class GraphTransporterConfig(PreTrainedConfig):
             plus K_g - K_t from the two graph encoders. False is the other half of that ablation,
             not in the paper: the masks stay, the offset and its encoders go. It cannot be False
             together with ``keypoint_masks`` (that is the baseline, ``use_graph=False``).
+        shared_graph_encoder: Not in the paper (default False, the paper's two encoders). One
+            graph encoder E for both graphs, so the offset is E(goal) - E(current): zero when the
+            current keypoints are the goal's, with no part that is the same for every frame. With
+            the paper's two encoders our trained offsets are such a constant to within 0.2 % of
+            their norm (``scripts/diagnose_place_kernel.py``, docs/benchmarks.md section 3).
         mask_std: Standard deviation of the Gaussian masks M_t and M_g, in the [-1, 1]
             normalised image frame (the authors' code: inverse std 10, i.e. 0.1).
         crop_size: Side of the query crop and of the place kernel, in pixels. The paper's 64 px
@@ -87,6 +92,7 @@ class GraphTransporterConfig(PreTrainedConfig):
     pick_relative_graph: bool = False
     keypoint_masks: bool = True
     graph_offset: bool = True
+    shared_graph_encoder: bool = False
     mask_std: float = 0.1
     crop_size: int = 32
     fcn_width: int = 16
@@ -147,6 +153,10 @@ class GraphTransporterConfig(PreTrainedConfig):
             )
         if self.pick_relative_graph and not self.graph_offset:
             raise ValueError("pick_relative_graph changes the graph offset; it needs graph_offset=true")
+        if self.shared_graph_encoder and not (self.use_graph and self.graph_offset):
+            raise ValueError(
+                "shared_graph_encoder changes the graph offset; it needs use_graph=true and graph_offset=true"
+            )
         if self.knn >= self.num_keypoints:
             raise ValueError(f"knn ({self.knn}) must be smaller than num_keypoints ({self.num_keypoints})")
         if self.crop_size % 2:

@@ -91,6 +91,7 @@ class GraphTransporterPolicy(PreTrainedPolicy):
             pick_relative_graph=config.pick_relative_graph,
             use_masks=config.keypoint_masks,
             use_offset=config.graph_offset,
+            shared_encoder=config.shared_graph_encoder,
         )
         self.detector: KeypointDetector | None = None
         if config.use_graph and config.keypoint_source == "learned":

@@ -158,6 +158,8 @@ def test_place_kernel_arithmetic():
     net = _small()
     with torch.no_grad():  # give the encoders nonzero outputs
         for enc in (net.encoder_t, net.encoder_g):
+            if enc is None:  # shared_encoder: one encoder for both graphs
+                continue
             enc.dense.weight.normal_(0, 0.1)
             enc.dense.bias.normal_(0, 0.1)
     cur, goal, kpc, kpg, pick = _inputs(2)
@@ -174,6 +176,8 @@ def test_place_kernel_arithmetic():
 def _randomise_encoders(net):
     with torch.no_grad():  # nonzero graph offsets (the dense layers start at zero)
         for enc in (net.encoder_t, net.encoder_g):
+            if enc is None:  # shared_encoder: one encoder for both graphs
+                continue
             enc.dense.weight.normal_(0, 0.1)
             enc.dense.bias.normal_(0, 0.1)
 
@@ -204,6 +208,30 @@ def test_paper_graph_offset_is_the_same_for_every_pick():
     a = net.place_kernel(zero_query, torch.tensor([[4, 4]]), kpc, kpg)
     b = net.place_kernel(zero_query, torch.tensor([[25, 20]]), kpc, kpg)
     assert torch.allclose(a, b)
+
+
+def test_shared_encoder_offset_vanishes_when_the_graphs_agree():
+    net = _small(shared_encoder=True)
+    assert net.encoder_g is None and not any(k.startswith("encoder_g") for k in net.state_dict())
+    _randomise_encoders(net)
+    cur, goal, kpc, kpg, pick = _inputs(2)
+    _, query, _ = net.feature_maps(cur, goal)
+    crop = crop_around(query, pick, net.crop_size)
+    # One encoder E: the kernel is crop + E(goal) - E(current), so equal graphs add nothing ...
+    assert torch.allclose(net.place_kernel(query, pick, kpc, kpc), crop, atol=1e-6)
+    # ... and different ones add exactly that difference.
+    expected = crop + net.encoder_t(kpg) - net.encoder_t(kpc)
+    assert torch.allclose(net.place_kernel(query, pick, kpc, kpg), expected, atol=1e-6)
+    assert not torch.allclose(expected, crop)
+
+
+def test_paper_encoders_give_an_offset_even_when_the_graphs_agree():
+    net = _small()
+    _randomise_encoders(net)  # the two encoders' biases differ, as after training
+    cur, goal, kpc, _, pick = _inputs(1)
+    _, query, _ = net.feature_maps(cur, goal)
+    crop = crop_around(query, pick, net.crop_size)
+    assert not torch.allclose(net.place_kernel(query, pick, kpc, kpc), crop)
 
 
 def test_knn_reaches_the_graph_encoders():

@@ -77,6 +77,8 @@ def test_plugin_is_found_by_lerobots_discovery():
         ({"augmentation_shift_px": -1}, "augmentation_shift_px"),
         ({"keypoint_masks": False, "graph_offset": False}, "use_graph=false"),
         ({"graph_offset": False, "pick_relative_graph": True}, "pick_relative_graph"),
+        ({"graph_offset": False, "shared_graph_encoder": True}, "shared_graph_encoder"),
+        ({"use_graph": False, "shared_graph_encoder": True}, "shared_graph_encoder"),
     ],
 )
 def test_invalid_config_values_are_rejected(kwargs, message):
@@ -199,6 +201,20 @@ def test_offset_ablation_keeps_the_masks_and_drops_the_encoders(tmp_path):
     assert GraphTransporterPolicy(small_config()).net.use_offset  # the paper's offset by default
 
 
+def test_shared_graph_encoder_policy_trains_and_round_trips(tmp_path):
+    torch.manual_seed(0)
+    policy = GraphTransporterPolicy(small_config(shared_graph_encoder=True))
+    assert policy.net.shared_encoder and policy.net.encoder_g is None
+    loss, _ = policy.forward(_batch(2, two_steps=True))
+    loss.backward()
+    assert policy.net.encoder_t.dense.weight.grad is not None
+    policy.save_pretrained(tmp_path / "ckpt")
+    loaded = GraphTransporterPolicy.from_pretrained(tmp_path / "ckpt")
+    assert loaded.config.shared_graph_encoder and loaded.net.encoder_g is None
+    assert torch.equal(policy.select_action(_batch(2)), loaded.select_action(_batch(2)))
+    assert not GraphTransporterPolicy(small_config()).net.shared_encoder  # the paper's two by default
+
+
 def test_training_is_deterministic_with_a_seed():
     def one_step():
         torch.manual_seed(7)
@@ -300,3 +316,38 @@ def test_ready_configs_hold_valid_policy_settings(name):
     assert cfg.use_graph == (name != "baseline")
     if name == "graph_transporter_pretrained_detector":
         assert not cfg.train_detector and cfg.observation_delta_indices is None
+
+
+def test_place_kernel_diagnosis_splits_the_place_map_exactly():
+    import importlib.util
+    from pathlib import Path
+
+    from lerobot_graph_transporter.model.transporter import argmax_rc
+
+    script = Path(__file__).resolve().parent.parent / "scripts" / "diagnose_place_kernel.py"
+    spec = importlib.util.spec_from_file_location("diagnose_place_kernel", script)
+    diagnose = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(diagnose)
+    torch.manual_seed(0)
+    policy = GraphTransporterPolicy(small_config()).eval()
+    with torch.no_grad():  # a nonzero, frame-dependent graph offset (the dense layers start at zero)
+        for encoder in (policy.net.encoder_t, policy.net.encoder_g):
+            encoder.dense.weight.normal_(0, 0.1)
+    batch = _batch(3)
+    with torch.no_grad():
+        parts, offset = diagnose.frame_parts(policy, batch)
+        current, goal, _, _ = policy._images(batch)
+        kp_current, kp_goal = policy._keypoints(batch, current, goal)
+        pick_rc = table_to_pixel_index(batch["action"][:, :2], SIZE, SIZE)
+        place_rc = table_to_pixel_index(batch["action"][:, 2:], SIZE, SIZE)
+        _, place = policy.net(current, goal, kp_current, kp_goal, pick_rc)
+        # the whole-kernel error is the model's own; the offset's mean over one frame is itself
+        expected = (argmax_rc(place) - place_rc).float().norm(dim=-1).numpy()
+        assert parts["place_err"] == pytest.approx(expected)
+        assert (parts["offset_norm"] > 0).all()
+        same, _ = diagnose.frame_parts(policy, batch, mean_offset=offset)
+        assert same["offset_varying_norm"] == pytest.approx([0, 0, 0], abs=1e-5)
+        assert same["place_err_mean_offset"] == pytest.approx(expected)
+        mean = offset.mean(dim=0, keepdim=True).expand_as(offset)
+        varied, _ = diagnose.frame_parts(policy, batch, mean_offset=mean)
+        assert (varied["offset_varying_norm"] > 0).all()

@@ -128,7 +128,9 @@ class GraphTransporterNet(nn.Module):
     ``use_masks=False`` (not in the paper, an ablation) keeps the graph offsets and drops M_t and
     M_g; ``use_offset=False`` (the other half of that ablation) keeps the masks and drops the
     graph offset K_g - K_t, with no graph encoders at all. Together they tell which of the two
-    parts of the graph model moves its results.
+    parts of the graph model moves its results. ``shared_encoder=True`` (not in the paper) encodes
+    both graphs with one encoder (``encoder_t``; ``encoder_g`` is None), so K_g - K_t vanishes
+    when the two graphs are equal and has no part common to every frame.
     """
 
     def __init__(
@@ -146,12 +148,14 @@ class GraphTransporterNet(nn.Module):
         pick_relative_graph: bool = False,
         use_masks: bool = True,
         use_offset: bool = True,
+        shared_encoder: bool = False,
     ) -> None:
         super().__init__()
         self.num_keypoints = num_keypoints
         self.pick_relative_graph = pick_relative_graph
         self.use_masks = use_masks and use_graph  # the baseline has no keypoints to mask with
         self.use_offset = use_offset and use_graph
+        self.shared_encoder = shared_encoder and self.use_offset
         self.crop_size = crop_size
         self.mask_inv_std = mask_inv_std
         self.use_graph = use_graph
@@ -163,7 +167,7 @@ class GraphTransporterNet(nn.Module):
             vertex = 4 if pick_relative_graph else 2  # (x, y) [+ offset from the pick]
             shape = (num_keypoints, gcn_hidden, kernel_channels, crop_size, knn, vertex)
             self.encoder_t = GraphEncoder(*shape)
-            self.encoder_g = GraphEncoder(*shape)
+            self.encoder_g = None if self.shared_encoder else GraphEncoder(*shape)
         else:
             self.encoder_t = None
             self.encoder_g = None
@@ -208,7 +212,8 @@ class GraphTransporterNet(nn.Module):
             pick_xy = pixels_to_keypoints(pick_rc.to(kp_current.dtype) + 0.5, *query.shape[-2:])[:, None]
             kp_current = torch.cat([kp_current, kp_current - pick_xy], dim=-1)
             kp_goal = torch.cat([kp_goal, kp_goal - pick_xy], dim=-1)
-        return kernel + self.encoder_g(kp_goal) - self.encoder_t(kp_current)
+        encoder_g = self.encoder_t if self.shared_encoder else self.encoder_g
+        return kernel + encoder_g(kp_goal) - self.encoder_t(kp_current)
 
     def place_logits(
         self,
