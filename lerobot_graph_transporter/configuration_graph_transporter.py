@@ -46,8 +46,8 @@ class GraphTransporterConfig(PreTrainedConfig):
         shared_graph_encoder: Not in the paper (default False, the paper's two encoders). One
             graph encoder E for both graphs, so the offset is E(goal) - E(current): zero when the
             current keypoints are the goal's, with no part that is the same for every frame. With
-            the paper's two encoders our trained offsets are such a constant to within 0.2 % of
-            their norm (``scripts/diagnose_place_kernel.py``, docs/benchmarks.md section 3).
+            the paper's two encoders our trained offsets are nothing but such a part, to within
+            0.2 % of their norm (``scripts/diagnose_place_kernel.py``, docs/benchmarks.md section 3).
         mask_std: Standard deviation of the Gaussian masks M_t and M_g, in the [-1, 1]
             normalised image frame (the authors' code: inverse std 10, i.e. 0.1).
         crop_size: Side of the query crop and of the place kernel, in pixels. The paper's 64 px
