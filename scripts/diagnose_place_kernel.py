@@ -21,6 +21,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import torch
 
 
 def _errors(logits, target_rc) -> np.ndarray:
@@ -29,11 +30,9 @@ def _errors(logits, target_rc) -> np.ndarray:
     return (argmax_rc(logits) - target_rc).float().norm(dim=-1).cpu().numpy()
 
 
-def frame_parts(policy, batch, mean_offset=None) -> tuple[dict[str, np.ndarray], object]:
-    """Per-frame numbers for one preprocessed batch (see the module docstring), and the graph
-    offsets. ``mean_offset`` (B, C, k, k), each frame's object's mean offset over the split,
-    adds the place error with the offset replaced by that mean: if it equals the whole
-    kernel's, the graph carries nothing frame-specific."""
+def frame_parts(policy, batch) -> tuple[dict[str, np.ndarray], dict]:
+    """Per-frame numbers for one preprocessed batch (see the module docstring), and what
+    ``mean_offset_parts`` needs once the split's mean offsets are known (no second pass)."""
     from lerobot_graph_transporter.model.transporter import crop_around, cross_correlate
     from lerobot_graph_transporter.modeling_graph_transporter import table_to_pixel_index
 
@@ -45,44 +44,48 @@ def frame_parts(policy, batch, mean_offset=None) -> tuple[dict[str, np.ndarray],
     kp_current, kp_goal = policy._keypoints(batch, current, goal)
     pick_map, query, key = net.feature_maps(current, goal)
     crop = crop_around(query, pick_rc, net.crop_size)
-    kernel = net.place_kernel(query, pick_rc, kp_current, kp_goal)
-    offset = kernel - crop
+    offset = net.place_kernel(query, pick_rc, kp_current, kp_goal) - crop
     from_crop, from_offset = cross_correlate(key, crop), cross_correlate(key, offset)
+    mask_g = net.mask(kp_goal, height, width) if net.use_masks else torch.ones_like(from_crop)
     out = {
         "crop_norm": crop.flatten(1).norm(dim=1).numpy(),
         "offset_norm": offset.flatten(1).norm(dim=1).numpy(),
         "crop_map_std": from_crop.flatten(1).std(dim=1).numpy(),
         "offset_map_std": from_offset.flatten(1).std(dim=1).numpy(),
+        "pick_err": _errors(net.pick_logits(pick_map, kp_current), pick_rc),
+        "place_err": _errors((from_crop + from_offset) * mask_g, place_rc),
+        "place_err_crop_only": _errors(from_crop * mask_g, place_rc),
+        "place_err_offset_only": _errors(from_offset * mask_g, place_rc),
     }
     if net.use_masks:
-        mask_t = net.mask(kp_current, height, width)
-        mask_g = net.mask(kp_goal, height, width)
-        whole, crop_only, offset_only = (
-            (from_crop + from_offset) * mask_g,
-            from_crop * mask_g,
-            from_offset * mask_g,
-        )
-        out["pick_err"] = _errors(pick_map * mask_t, pick_rc)
         out["pick_err_unmasked"] = _errors(pick_map, pick_rc)
         out["place_err_unmasked"] = _errors(from_crop + from_offset, place_rc)
-        flat_t = mask_t.flatten(1)
-        out["pick_argmax_off_object_unmasked"] = (
-            flat_t.gather(1, pick_map.flatten(1).argmax(1, keepdim=True))[:, 0] < 0.5
-        ).numpy()
-    else:
-        mask_g = None
-        whole, crop_only, offset_only = from_crop + from_offset, from_crop, from_offset
-        out["pick_err"] = _errors(pick_map, pick_rc)
-    if mean_offset is not None:
-        varying = cross_correlate(key, offset - mean_offset)
-        constant = from_crop + cross_correlate(key, mean_offset)
-        out["offset_varying_norm"] = (offset - mean_offset).flatten(1).norm(dim=1).numpy()
-        out["offset_varying_map_std"] = varying.flatten(1).std(dim=1).numpy()
-        out["place_err_mean_offset"] = _errors(constant if mask_g is None else constant * mask_g, place_rc)
-    out["place_err"] = _errors(whole, place_rc)
-    out["place_err_crop_only"] = _errors(crop_only, place_rc)
-    out["place_err_offset_only"] = _errors(offset_only, place_rc)
-    return out, offset
+        on_object = net.mask(kp_current, height, width).flatten(1)
+        picked = pick_map.flatten(1).argmax(1, keepdim=True)
+        out["pick_argmax_off_object_unmasked"] = (on_object.gather(1, picked)[:, 0] < 0.5).numpy()
+    kept = {"key": key, "offset": offset, "from_crop": from_crop, "mask_g": mask_g, "place_rc": place_rc}
+    return out, kept
+
+
+def mean_offset_parts(kept: dict, mean_offset) -> dict[str, np.ndarray]:
+    """With ``mean_offset`` (B, C, k, k), each frame's object's mean offset over the split, in
+    place of the frame's own: if the place error stays the same, the graph carries nothing
+    frame-specific."""
+    from lerobot_graph_transporter.model.transporter import cross_correlate
+
+    varying = kept["offset"] - mean_offset
+    constant = kept["from_crop"] + cross_correlate(kept["key"], mean_offset)
+    return {
+        "offset_varying_norm": varying.flatten(1).norm(dim=1).numpy(),
+        "offset_varying_map_std": cross_correlate(kept["key"], varying).flatten(1).std(dim=1).numpy(),
+        "place_err_mean_offset": _errors(constant * kept["mask_g"], kept["place_rc"]),
+    }
+
+
+def _append(rows: dict[str, dict[str, list]], objects: list[str], parts: dict[str, np.ndarray]) -> None:
+    for name, values in parts.items():
+        for obj, value in zip(objects, values, strict=True):
+            rows.setdefault(obj, {}).setdefault(name, []).append(float(value))
 
 
 def main() -> None:
@@ -97,7 +100,6 @@ def main() -> None:
     parser.add_argument("--output", type=Path, default=None, help="write the per-object means as JSON")
     args = parser.parse_args()
 
-    import torch
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm.auto import tqdm
 
@@ -115,29 +117,21 @@ def main() -> None:
     )
     loader = torch.utils.data.DataLoader(dataset, batch_size=args.batch_size, shuffle=False)
     rows: dict[str, dict[str, list]] = {}
-    offset_sum: dict[str, torch.Tensor] = {}
-    offset_count: dict[str, int] = {}
-    # Two passes: the first finds each object's mean graph offset, the second uses it.
-    for second_pass in (False, True):
-        rows = {}
-        with torch.no_grad():
-            desc = f"place kernel parts ({args.split}, pass {int(second_pass) + 1} of 2)"
-            for batch in tqdm(loader, desc=desc):
-                objects = [episode_object[int(i)] for i in batch["episode_index"]]
-                mean = None
-                if second_pass and policy.net.use_offset:
-                    mean = torch.stack([offset_sum[o] / offset_count[o] for o in objects])
-                parts, offset = frame_parts(policy, preprocessor(dict(batch)), mean)
-                for obj, frame_offset in zip(objects, offset, strict=True):
-                    if second_pass:
-                        break
-                    offset_sum[obj] = offset_sum.get(obj, 0) + frame_offset
-                    offset_count[obj] = offset_count.get(obj, 0) + 1
-                for name, values in parts.items():
-                    for obj, value in zip(objects, values, strict=True):
-                        rows.setdefault(obj, {}).setdefault(name, []).append(float(value))
-        if not policy.net.use_offset:
-            break
+    kept_batches: list[tuple[list[str], dict]] = []
+    with torch.no_grad():
+        for batch in tqdm(loader, desc=f"place kernel parts ({args.split})"):
+            objects = [episode_object[int(i)] for i in batch["episode_index"]]
+            parts, kept = frame_parts(policy, preprocessor(dict(batch)))
+            kept_batches.append((objects, kept))
+            _append(rows, objects, parts)
+        if policy.net.use_offset:  # the baseline and the offset ablation have no offset to average
+            offsets = {}
+            for objects, kept in kept_batches:
+                for obj, offset in zip(objects, kept["offset"], strict=True):
+                    offsets.setdefault(obj, []).append(offset)
+            mean = {obj: torch.stack(frames).mean(dim=0) for obj, frames in offsets.items()}
+            for objects, kept in kept_batches:
+                _append(rows, objects, mean_offset_parts(kept, torch.stack([mean[o] for o in objects])))
     means = {obj: {k: float(np.mean(v)) for k, v in cols.items()} | {"frames": len(cols["place_err"])}
              for obj, cols in rows.items()}
     for obj, cols in means.items():

@@ -335,7 +335,8 @@ def test_place_kernel_diagnosis_splits_the_place_map_exactly():
             encoder.dense.weight.normal_(0, 0.1)
     batch = _batch(3)
     with torch.no_grad():
-        parts, offset = diagnose.frame_parts(policy, batch)
+        parts, kept = diagnose.frame_parts(policy, batch)
+        offset = kept["offset"]
         current, goal, _, _ = policy._images(batch)
         kp_current, kp_goal = policy._keypoints(batch, current, goal)
         pick_rc = table_to_pixel_index(batch["action"][:, :2], SIZE, SIZE)
@@ -345,9 +346,9 @@ def test_place_kernel_diagnosis_splits_the_place_map_exactly():
         expected = (argmax_rc(place) - place_rc).float().norm(dim=-1).numpy()
         assert parts["place_err"] == pytest.approx(expected)
         assert (parts["offset_norm"] > 0).all()
-        same, _ = diagnose.frame_parts(policy, batch, mean_offset=offset)
+        same = diagnose.mean_offset_parts(kept, offset)
         assert same["offset_varying_norm"] == pytest.approx([0, 0, 0], abs=1e-5)
         assert same["place_err_mean_offset"] == pytest.approx(expected)
         mean = offset.mean(dim=0, keepdim=True).expand_as(offset)
-        varied, _ = diagnose.frame_parts(policy, batch, mean_offset=mean)
+        varied = diagnose.mean_offset_parts(kept, mean)
         assert (varied["offset_varying_norm"] > 0).all()
