@@ -10,6 +10,7 @@ from lerobot.optim import AdamConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 
 KEYPOINT_SOURCES = ("learned", "ground_truth")
+INFERENCE_MASKS = ("as_trained", "pick_only", "none")
 
 
 @PreTrainedConfig.register_subclass("graph_transporter")
@@ -48,6 +49,15 @@ class GraphTransporterConfig(PreTrainedConfig):
             current keypoints are the goal's, with no part that is the same for every frame. With
             the paper's two encoders our trained offsets are nothing but such a part, to within
             0.2 % of their norm (``scripts/diagnose_place_kernel.py``, docs/benchmarks.md section 3).
+        inference_masks: Not in the paper; training is unchanged. Which of the masks the trained
+            model applies when it acts (``select_action``, so ``lerobot-eval`` and the imitation
+            error too): ``"as_trained"`` (default: the paper's M_t and M_g if ``keypoint_masks``),
+            ``"pick_only"`` (M_t kept, the goal mask M_g left out) or ``"none"``. Learned goal
+            keypoints miss some of the beads the oracle places at, and M_g hides those places: over two
+            training seeds at step 4,000 on 2,400 tasks, the trained models run with ``"none"``
+            went from 34 % to 48.5 % (rope) and from 34 % to 42.5 % (ring) success, and
+            ``"pick_only"`` did as well (docs/benchmarks.md section 3). Needs a model trained with
+            ``keypoint_masks``.
         mask_std: Standard deviation of the Gaussian masks M_t and M_g, in the [-1, 1]
             normalised image frame (the authors' code: inverse std 10, i.e. 0.1).
         crop_size: Side of the query crop and of the place kernel, in pixels. The paper's 64 px
@@ -93,6 +103,7 @@ class GraphTransporterConfig(PreTrainedConfig):
     keypoint_masks: bool = True
     graph_offset: bool = True
     shared_graph_encoder: bool = False
+    inference_masks: str = "as_trained"
     mask_std: float = 0.1
     crop_size: int = 32
     fcn_width: int = 16
@@ -157,6 +168,7 @@ class GraphTransporterConfig(PreTrainedConfig):
             raise ValueError(
                 "shared_graph_encoder changes the graph offset; it needs use_graph=true and graph_offset=true"
             )
+        self.validate_inference_masks()
         if self.knn >= self.num_keypoints:
             raise ValueError(f"knn ({self.knn}) must be smaller than num_keypoints ({self.num_keypoints})")
         if self.crop_size % 2:
@@ -175,6 +187,26 @@ class GraphTransporterConfig(PreTrainedConfig):
             raise ValueError(f"optimizer_lr must be > 0, got {self.optimizer_lr}")
         if self.n_obs_steps != 1:
             raise ValueError(f"n_obs_steps must be 1 (one current image), got {self.n_obs_steps}")
+
+    def validate_inference_masks(self) -> None:
+        """Also called after ``inference_masks`` is changed on a loaded checkpoint's config."""
+        if self.inference_masks not in INFERENCE_MASKS:
+            raise ValueError(
+                f"inference_masks must be one of {INFERENCE_MASKS}, got {self.inference_masks!r}"
+            )
+        if self.inference_masks != "as_trained" and not (self.use_graph and self.keypoint_masks):
+            raise ValueError(
+                f"inference_masks={self.inference_masks!r} leaves out masks this model does not have "
+                "(it needs use_graph=true and keypoint_masks=true)"
+            )
+
+    @property
+    def pick_mask_at_inference(self) -> bool:
+        return self.use_graph and self.keypoint_masks and self.inference_masks != "none"
+
+    @property
+    def place_mask_at_inference(self) -> bool:
+        return self.use_graph and self.keypoint_masks and self.inference_masks == "as_trained"
 
     @property
     def learns_keypoints(self) -> bool:

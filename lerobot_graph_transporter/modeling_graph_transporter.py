@@ -135,7 +135,7 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         """Returns ``(B, 4)`` = [pick_x, pick_y, place_x, place_y] in metres on the table."""
         current, goal, _, _ = self._images(batch)
         kp_current, kp_goal = self._keypoints(batch, current, goal)
-        pick_rc, place_rc, _, _ = self.net.predict(current, goal, kp_current, kp_goal)
+        pick_rc, place_rc, _, _ = self._predict(current, goal, kp_current, kp_goal)
         size = current.shape[-2]
         return torch.cat([pixel_index_to_table(pick_rc, size), pixel_index_to_table(place_rc, size)], dim=-1)
 
@@ -311,12 +311,25 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         """Pick and place probability maps and the chosen pixels, for figures."""
         current, goal, _, _ = self._images(batch)
         kp_current, kp_goal = self._keypoints(batch, current, goal)
-        pick_rc, place_rc, pick_logits, place_logits = self.net.predict(current, goal, kp_current, kp_goal)
+        pick_rc, place_rc, pick_logits, place_logits = self._predict(current, goal, kp_current, kp_goal)
         return (
             F.softmax(pick_logits.flatten(1), -1).view_as(pick_logits),
             F.softmax(place_logits.flatten(1), -1).view_as(place_logits),
             pick_rc,
             place_rc,
+        )
+
+    def _predict(
+        self, current: Tensor, goal: Tensor, kp_current: Tensor | None, kp_goal: Tensor | None
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        # Read at every call, so that ``config.inference_masks`` set on a loaded policy applies.
+        return self.net.predict(
+            current,
+            goal,
+            kp_current,
+            kp_goal,
+            pick_mask=self.config.pick_mask_at_inference,
+            place_mask=self.config.place_mask_at_inference,
         )
 
     def load_detector(self, path: str | Path) -> None:

@@ -179,3 +179,29 @@ def test_evaluate_command_measures_both_objects_and_resumes(trained, tiny_datase
     assert "different tasks" in capsys.readouterr().err
     assert cli_main(["compare", f"a={evaluated / 'summary.json'}", f"b={tmp_path}"]) == 2
     assert "not a lerobot-eval folder" in capsys.readouterr().err
+
+
+def test_evaluate_with_other_inference_masks_keeps_its_own_measurements(trained, tiny_dataset, tmp_path):
+    from lerobot_graph_transporter.cli import main as cli_main
+
+    ckpt = trained / "checkpoints" / "last" / "pretrained_model"
+    out = tmp_path / "evaluate"
+    args = [
+        "evaluate",
+        f"--policy.path={ckpt}",
+        f"--dataset.root={tiny_dataset}",
+        f"--dataset.repo_id={TINY_REPO_ID}",
+        f"--output-dir={out}",
+        "--eval-episodes=1",
+        "--eval-batch-size=1",
+        "--policy.inference_masks=pick_only",
+    ]
+    assert cli_main(args) == 0
+    summary = json.loads((out / "summary_masks_pick_only.json").read_text())
+    assert summary["inference_masks"] == "pick_only"
+    assert (out / "imitation_test_masks_pick_only.json").exists()
+    assert not (out / "summary.json").exists() and not (out / "eval").exists()  # no mix with as-trained
+    for obj in ("rope", "ring"):
+        assert summary[obj]["n_tasks"] == 1
+        # lerobot-eval itself ran the policy with the override on top of the checkpoint's config
+        assert "'inference_masks': 'pick_only'" in (out / "eval_masks_pick_only" / f"{obj}.log").read_text()

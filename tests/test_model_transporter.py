@@ -346,3 +346,24 @@ def test_without_the_offset_the_masks_stay_and_the_kernel_is_the_crop():
     assert not torch.allclose(offset_place, place_logits)
     with pytest.raises(ValueError, match="kp_goal"):
         no_offset(cur, goal, kpc, None, pick)  # the masks still need the goal keypoints
+
+
+def test_predict_can_leave_each_trained_mask_out():
+    net = _small()
+    cur, goal, kpc, kpg, _ = _inputs(2)
+    pick_map, query, key = net.feature_maps(cur, goal)
+    masked_pick = pick_map * net.mask(kpc, 32, 32)
+    # pick_only: M_t applied, M_g not; the place map is the plain correlation at that pick
+    pick_rc, place_rc, p, q = net.predict(cur, goal, kpc, kpg, place_mask=False)
+    assert torch.allclose(p, masked_pick)
+    assert torch.equal(pick_rc, argmax_rc(masked_pick))
+    unmasked_place = cross_correlate(key, net.place_kernel(query, pick_rc, kpc, kpg))
+    assert torch.allclose(q, unmasked_place)
+    assert torch.equal(place_rc, argmax_rc(unmasked_place))
+    # none: the raw pick map too
+    pick_rc, _, p, _ = net.predict(cur, goal, kpc, kpg, pick_mask=False, place_mask=False)
+    assert torch.allclose(p, pick_map) and torch.equal(pick_rc, argmax_rc(pick_map))
+    # the defaults are the paper's masks, which do change the maps
+    _, _, p, q = net.predict(cur, goal, kpc, kpg)
+    assert torch.allclose(p, masked_pick) and not torch.allclose(p, pick_map)
+    assert not torch.allclose(q, unmasked_place)

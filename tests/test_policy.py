@@ -79,6 +79,9 @@ def test_plugin_is_found_by_lerobots_discovery():
         ({"graph_offset": False, "pick_relative_graph": True}, "pick_relative_graph"),
         ({"graph_offset": False, "shared_graph_encoder": True}, "shared_graph_encoder"),
         ({"use_graph": False, "shared_graph_encoder": True}, "shared_graph_encoder"),
+        ({"inference_masks": "goal_only"}, "inference_masks must be one of"),
+        ({"use_graph": False, "inference_masks": "none"}, "keypoint_masks=true"),
+        ({"keypoint_masks": False, "inference_masks": "pick_only"}, "keypoint_masks=true"),
     ],
 )
 def test_invalid_config_values_are_rejected(kwargs, message):
@@ -184,6 +187,41 @@ def test_mask_ablation_reaches_the_net_and_round_trips(tmp_path):
     loaded = GraphTransporterPolicy.from_pretrained(tmp_path / "ckpt")
     assert loaded.config.keypoint_masks is False and not loaded.net.use_masks
     assert GraphTransporterPolicy(small_config()).net.use_masks  # the paper's masks by default
+
+
+def test_inference_masks_change_only_acting_and_apply_to_a_loaded_policy(tmp_path):
+    torch.manual_seed(0)
+    policy = GraphTransporterPolicy(small_config())
+    policy.eval()
+    batch = _batch(3)
+    current, goal, _, _ = policy._images(batch)
+    kp_current, kp_goal = policy.keypoints(batch)
+    size = current.shape[-2]
+
+    def acted(pick_mask, place_mask):
+        pick_rc, place_rc, _, _ = policy.net.predict(
+            current, goal, kp_current, kp_goal, pick_mask, place_mask
+        )
+        return torch.cat([pixel_index_to_table(pick_rc, size), pixel_index_to_table(place_rc, size)], -1)
+
+    assert torch.equal(policy.select_action(batch), acted(True, True))
+    assert not torch.equal(acted(True, True), acted(False, False))  # the masks matter on this batch
+    loss_before, _ = policy.forward(_batch(3, two_steps=True))
+    policy.save_pretrained(tmp_path / "ckpt")
+    loaded = GraphTransporterPolicy.from_pretrained(tmp_path / "ckpt")
+    loaded.eval()
+    for setting, masks in {"pick_only": (True, False), "none": (False, False)}.items():
+        loaded.config.inference_masks = setting  # read at every call, as evaluate sets it
+        assert torch.equal(loaded.select_action(batch), acted(*masks))
+        _, place_p, _, _ = loaded.heatmaps(batch)
+        assert place_p.shape == (3, size, size)
+    # training always uses the masks it was built with
+    loss_after, _ = loaded.forward(_batch(3, two_steps=True))
+    assert torch.allclose(loss_before, loss_after)
+    # the setting is saved with a checkpoint
+    policy.config.inference_masks = "none"
+    policy.save_pretrained(tmp_path / "none")
+    assert GraphTransporterPolicy.from_pretrained(tmp_path / "none").config.inference_masks == "none"
 
 
 def test_offset_ablation_keeps_the_masks_and_drops_the_encoders(tmp_path):

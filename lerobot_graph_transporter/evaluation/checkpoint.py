@@ -34,11 +34,13 @@ def evaluate_checkpoint(
     device: str = "cpu",
     progress: bool = True,
     spent: Callable[[str, float], None] | None = None,
+    inference_masks: str | None = None,
 ) -> dict[str, dict]:
     """``{object: {e_pick, e_place, n_frames, success_rate, n_tasks, ...}}`` for rope and ring.
 
     ``imitation_cache`` is a JSON file and ``eval_dir / <object>`` lerobot-eval's output folder;
     what exists is reused. ``spent(stage, seconds)`` is told the time of each part that ran.
+    ``inference_masks`` overrides the checkpoint's setting in both measurements (None keeps it).
     """
     if eval_episodes < 1:
         raise ValueError(f"eval_episodes must be >= 1, got {eval_episodes}")
@@ -48,7 +50,8 @@ def evaluate_checkpoint(
         print(f"imitation error of {checkpoint} on the {split} split", flush=True)
         t0 = time.perf_counter()
         errors = evaluate_imitation(
-            checkpoint, dataset_root, repo_id, split, device=device, progress=progress
+            checkpoint, dataset_root, repo_id, split, device=device, progress=progress,
+            inference_masks=inference_masks,
         )
         imitation_cache.parent.mkdir(parents=True, exist_ok=True)
         imitation_cache.write_text(json.dumps(errors, indent=2))
@@ -70,6 +73,7 @@ def evaluate_checkpoint(
             batch_size=eval_batch_size,
             device=device,
             echo=progress,
+            policy_overrides=None if inference_masks is None else {"inference_masks": inference_masks},
         )
         if summary["n_tasks"] != eval_episodes:
             raise ValueError(

@@ -22,6 +22,7 @@ def _cmd_imitation(args: argparse.Namespace) -> int:
         args.split,
         args.batch_size,
         args.device,
+        inference_masks=args.inference_masks,
     )
     print(f"| object | e_pick | e_place | frames ({args.split}) |\n|---|---|---|---|")
     for obj, e in errors.items():
@@ -35,17 +36,20 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from lerobot_graph_transporter.evaluation.checkpoint import evaluate_checkpoint
     from lerobot_graph_transporter.evaluation.metrics import wilson_interval
 
+    # Another mask setting is another measurement: its own cache files, never the checkpoint's.
+    suffix = "" if args.inference_masks is None else f"_masks_{args.inference_masks}"
     measured = evaluate_checkpoint(
         args.policy_path,
         args.dataset_root,
         args.dataset_repo_id,
-        imitation_cache=args.output_dir / f"imitation_{args.split}.json",
-        eval_dir=args.output_dir / "eval",
+        imitation_cache=args.output_dir / f"imitation_{args.split}{suffix}.json",
+        eval_dir=args.output_dir / f"eval{suffix}",
         eval_episodes=args.eval_episodes,
         seed=args.seed,
         eval_batch_size=args.eval_batch_size,
         split=args.split,
         device=args.device,
+        inference_masks=args.inference_masks,
     )
     lines = [
         "| object | e_pick | e_place | success | 95 % CI | tasks | mean actions (successful) |",
@@ -60,10 +64,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             + (f"{actions:.1f} |" if actions is not None else "n/a |")
         )
     print("\n".join(lines))
-    summary = args.output_dir / "summary.json"
+    summary = args.output_dir / f"summary{suffix}.json"
     summary.write_text(json.dumps(
         {"policy_path": str(args.policy_path), "seed": args.seed, "eval_batch_size": args.eval_batch_size,
-         **measured}, indent=2))
+         "inference_masks": args.inference_masks, **measured}, indent=2))
     print(f"written to {summary}")
     return 0
 
@@ -205,6 +209,17 @@ def _add_dataset_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split", default="test", choices=["train", "val", "test"], help="split to measure on")
 
 
+def _add_inference_arguments(p: argparse.ArgumentParser) -> None:
+    """Inference-time settings that replace the checkpoint's (imitation and evaluate)."""
+    from lerobot_graph_transporter.configuration_graph_transporter import INFERENCE_MASKS
+
+    p.add_argument(
+        "--policy.inference_masks", dest="inference_masks", default=None, choices=INFERENCE_MASKS,
+        help="masks the trained model applies when it acts (default: the checkpoint's setting); "
+        "pick_only leaves the goal mask M_g out, none both (docs/benchmarks.md section 3)",
+    )
+
+
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "imitation",
@@ -213,6 +228,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--policy.path", dest="policy_path", required=True, help="checkpoint folder or Hub id")
     _add_dataset_arguments(p)
+    _add_inference_arguments(p)
     p.add_argument("--batch-size", type=int, default=16, help="frames per forward pass")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--output", default=None, help="also write the errors as JSON here")
@@ -231,6 +247,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--policy.path", dest="policy_path", type=Path, required=True, help="checkpoint folder")
     _add_dataset_arguments(p)
+    _add_inference_arguments(p)
     p.add_argument("--output-dir", type=Path, required=True, help="where the measurements are kept")
     p.add_argument("--eval-episodes", type=int, default=100, help="held-out tasks per object")
     p.add_argument("--seed", type=int, default=EVAL_SEED, help="seed of the first held-out task")

@@ -12,15 +12,19 @@ from lerobot_graph_transporter.demonstrations.generate import VIDEO_BACKEND, loa
 from lerobot_graph_transporter.evaluation.metrics import imitation_error
 
 
-def load_policy(path: str | Path, device: str = "cpu"):
+def load_policy(path: str | Path, device: str = "cpu", inference_masks: str | None = None):
     """A checkpoint folder (``.../pretrained_model``) or a Hub repo id, with its pre- and
-    postprocessor (the latter turns the policy's output into env actions)."""
+    postprocessor (the latter turns the policy's output into env actions). ``inference_masks``
+    replaces the checkpoint's setting (see ``GraphTransporterConfig``); None keeps it."""
     from lerobot.policies.factory import make_pre_post_processors
 
     from lerobot_graph_transporter.modeling_graph_transporter import GraphTransporterPolicy
 
     policy = GraphTransporterPolicy.from_pretrained(str(path))
     policy.config.device = device
+    if inference_masks is not None:
+        policy.config.inference_masks = inference_masks
+        policy.config.validate_inference_masks()
     policy.to(device).eval()
     preprocessor, postprocessor = make_pre_post_processors(
         policy.config,
@@ -39,6 +43,7 @@ def evaluate_imitation(
     batch_size: int = 16,
     device: str = "cpu",
     progress: bool = True,
+    inference_masks: str | None = None,
 ) -> dict[str, dict[str, float]]:
     """``{object: {"e_pick", "e_place", "n_frames"}}`` over every frame of the split."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -48,7 +53,7 @@ def evaluate_imitation(
     episode_object = {e["episode_index"]: e["object"] for e in sidecar["episodes"] if e["split"] == split}
     if not episode_object:
         raise ValueError(f"{root} has no episodes in split {split!r}")
-    policy, preprocessor, _ = load_policy(policy_path, device)
+    policy, preprocessor, _ = load_policy(policy_path, device, inference_masks)
     dataset = LeRobotDataset(
         repo_id, root=root, episodes=sorted(episode_object), video_backend=VIDEO_BACKEND
     )

@@ -163,8 +163,12 @@ def evaluate(
     batch_size: int = 1,
     device: str = "cpu",
     echo: bool = True,
+    policy_overrides: dict[str, str] | None = None,
 ) -> dict:
-    """Success rate over ``n_episodes`` held-out tasks with ``lerobot-eval`` (skipped if done)."""
+    """Success rate over ``n_episodes`` held-out tasks with ``lerobot-eval`` (skipped if done).
+
+    ``policy_overrides`` are passed as ``--policy.<name>=<value>`` on top of the checkpoint's config.
+    """
     info_path = eval_dir / "eval_info.json"
     if not info_path.exists():
         if eval_dir.exists():
@@ -179,6 +183,7 @@ def evaluate(
             f"--eval.batch_size={batch_size}",
             f"--seed={seed}",
             f"--output_dir={eval_dir}",
+            *(f"--policy.{name}={value}" for name, value in (policy_overrides or {}).items()),
         ]
         _run_logged(cmd, eval_dir.with_name(eval_dir.name + ".log"), echo)
     return summarize_eval(json.loads(info_path.read_text()))

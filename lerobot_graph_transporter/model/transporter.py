@@ -191,9 +191,10 @@ class GraphTransporterNet(nn.Module):
         """(B, K, 2) keypoints -> (B, H, W) Gaussian mask (M_t or M_g)."""
         return gaussian_mask(keypoints, height, width, self.mask_inv_std)
 
-    def pick_logits(self, pick_map: Tensor, kp_current: Tensor | None) -> Tensor:
-        """Mask the raw pick map with M_t (graph model) or pass it through (baseline, no masks)."""
-        if not self.use_masks:
+    def pick_logits(self, pick_map: Tensor, kp_current: Tensor | None, masked: bool = True) -> Tensor:
+        """Mask the raw pick map with M_t (graph model) or pass it through (baseline, no masks;
+        or ``masked=False``, the trained mask left out at inference)."""
+        if not (self.use_masks and masked):
             return pick_map
         kp_current = self._require(kp_current, "kp_current")
         return pick_map * self.mask(kp_current, *pick_map.shape[-2:])
@@ -222,11 +223,13 @@ class GraphTransporterNet(nn.Module):
         pick_rc: Tensor,
         kp_current: Tensor | None,
         kp_goal: Tensor | None,
+        masked: bool = True,
     ) -> Tensor:
-        """Correlate the key map with the place kernel, then mask with M_g (graph model)."""
+        """Correlate the key map with the place kernel, then mask with M_g (graph model, unless
+        ``masked=False``)."""
         kernel = self.place_kernel(query, pick_rc, kp_current, kp_goal)
         logits = cross_correlate(key, kernel)
-        if self.use_masks:
+        if self.use_masks and masked:
             logits = logits * self.mask(self._require(kp_goal, "kp_goal"), *logits.shape[-2:])
         return logits
 
@@ -250,14 +253,21 @@ class GraphTransporterNet(nn.Module):
 
     @torch.no_grad()
     def predict(
-        self, current: Tensor, goal: Tensor, kp_current: Tensor | None, kp_goal: Tensor | None
+        self,
+        current: Tensor,
+        goal: Tensor,
+        kp_current: Tensor | None,
+        kp_goal: Tensor | None,
+        pick_mask: bool = True,
+        place_mask: bool = True,
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """Greedy inference: argmax pick, then place given that pick (FCNs run once).
 
+        ``pick_mask`` / ``place_mask`` False leave M_t / M_g out (a model trained with them).
         Returns (pick_rc, place_rc) as (B, 2) long (row, col) and the two (B, H, W) logit maps.
         """
         pick_map, query, key = self.feature_maps(current, goal)
-        pick = self.pick_logits(pick_map, kp_current)
+        pick = self.pick_logits(pick_map, kp_current, masked=pick_mask)
         pick_rc = argmax_rc(pick)
-        place = self.place_logits(query, key, pick_rc, kp_current, kp_goal)
+        place = self.place_logits(query, key, pick_rc, kp_current, kp_goal, masked=place_mask)
         return pick_rc, argmax_rc(place), pick, place
