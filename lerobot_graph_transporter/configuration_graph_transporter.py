@@ -202,11 +202,13 @@ class GraphTransporterConfig(PreTrainedConfig):
 
     @property
     def pick_mask_at_inference(self) -> bool:
-        return self.use_graph and self.keypoint_masks and self.inference_masks != "none"
+        """Whether M_t is kept when acting (the net applies it only if it was trained with it)."""
+        return self.inference_masks != "none"
 
     @property
     def place_mask_at_inference(self) -> bool:
-        return self.use_graph and self.keypoint_masks and self.inference_masks == "as_trained"
+        """Whether M_g is kept when acting (likewise)."""
+        return self.inference_masks == "as_trained"
 
     @property
     def learns_keypoints(self) -> bool:
