@@ -286,3 +286,70 @@ def test_pipeline_flags_override_only_what_is_given(monkeypatch, tmp_path, capsy
     with pytest.raises(SystemExit):
         cli_main(["reproduce", "--help"])
     assert f"paper {paper.steps}" in capsys.readouterr().out
+
+
+def test_reproduce_adds_a_row_per_inference_masks_setting_of_the_same_checkpoint(monkeypatch, tmp_path):
+    """The extra rows re-evaluate the trained Graph-Transporter (no training) with the override,
+    each in its own caches, and reach results.json/md and the paired table."""
+    from types import SimpleNamespace
+
+    from lerobot_graph_transporter.evaluation import reproduce as reproduce_module
+
+    report = SimpleNamespace(already_complete=True, summary=lambda: "reused")
+    monkeypatch.setattr(reproduce_module, "generate", lambda *a, **k: report)
+    monkeypatch.setattr(reproduce_module, "episodes_of", lambda root, split: [0, 1])
+    detector = {"policy_flags": ["--policy.detector_path=d"],
+                "val": {"bead_coverage": 0.9, "keypoint_precision": 0.9}}
+    monkeypatch.setattr(reproduce_module, "pretrain_detector", lambda *a, **k: detector)
+    trained = []
+    monkeypatch.setattr(reproduce_module.lerobot_runs, "trained_steps", lambda run: 0)
+    monkeypatch.setattr(reproduce_module.lerobot_runs, "train",
+                        lambda run, *a, **k: trained.append(run.name) or run / "pretrained_model")
+    monkeypatch.setattr(reproduce_module.figures, "make_all", lambda *a, **k: [])
+    calls = []
+
+    def fake_evaluate(checkpoint, root, repo_id, imitation_cache, eval_dir, inference_masks=None, **kw):
+        calls.append((checkpoint.parent.name, inference_masks, imitation_cache.name, eval_dir.name))
+        solved = [inference_masks is not None] * 3 + [True]  # the override solves three more tasks
+        return {obj: {"e_pick": 0.05, "e_place": 0.04, "success_rate": sum(solved) / 4, "n_tasks": 4,
+                      "successes": sum(solved), "episode_successes": solved,
+                      "mean_actions_successful": 5.0} for obj in ("rope", "ring")}
+
+    monkeypatch.setattr(reproduce_module, "evaluate_checkpoint", fake_evaluate)
+    preset = reproduce_module.PRESETS["demo"]
+    ours = reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results",
+                                      progress=False, inference_mask_rows=("pick_only",))
+    assert trained == ["graph_transporter", "baseline"]  # nothing trained for the extra row
+    assert calls[-1] == ("graph_transporter", "pick_only", "graph_transporter_goal_mask_off.json",
+                         "graph_transporter_goal_mask_off")
+    assert [c[1] for c in calls[:-1]] == [None, None]
+    assert ours["graph_transporter_goal_mask_off"]["rope"]["successes"] == 4
+    data = json.loads((tmp_path / "results" / "results.json").read_text())
+    assert data["graph_transporter_goal_mask_off"]["ring"]["success_rate"] == 1.0
+    md = (tmp_path / "results" / "results.md").read_text()
+    title = "Graph-Transporter, goal mask left out when acting (`pick_only`)"
+    assert f"| {title} | ours | 0.050 | 0.040 |" in md
+    assert f"| {title} | rope | n/a | 100 % |" in md
+    assert f"| {title} | rope | 3 | 0 | {mcnemar_exact_p(3, 0):.3f} |" in md
+
+    with pytest.raises(ValueError, match="unknown inference_masks rows"):
+        reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results",
+                                   progress=False, inference_mask_rows=("as_trained",))
+    with pytest.raises(ValueError, match="train it too"):
+        reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results",
+                                   models=("baseline",), progress=False, inference_mask_rows=("none",))
+
+
+def test_reproduce_cli_asks_for_the_goal_mask_row_unless_told_otherwise(monkeypatch, tmp_path):
+    from lerobot_graph_transporter.cli import main as cli_main
+    from lerobot_graph_transporter.evaluation import reproduce as reproduce_module
+
+    rows = []
+    monkeypatch.setattr(reproduce_module, "reproduce", lambda *a, **k: rows.append(k["inference_mask_rows"]))
+    dirs = ["--output-dir", str(tmp_path), "--results-dir", str(tmp_path)]
+    assert cli_main(["reproduce", *dirs]) == 0
+    assert cli_main(["demo", "--output-dir", str(tmp_path), "--inference-masks-rows"]) == 0
+    assert cli_main(["reproduce", *dirs, "--inference-masks-rows", "none", "pick_only", "none"]) == 0
+    assert rows == [("pick_only",), (), ("none", "pick_only")]
+    with pytest.raises(SystemExit):
+        cli_main(["reproduce", *dirs, "--inference-masks-rows", "as_trained"])

@@ -147,7 +147,10 @@ def _reproduce(args: argparse.Namespace, preset_name: str) -> int:
     models = ("graph_transporter", "baseline")
     if args.with_ground_truth_keypoints:
         models += ("ground_truth_keypoints",)
-    reproduce(output_dir, preset, preset_name, results_dir, device=args.device, models=models)
+    reproduce(
+        output_dir, preset, preset_name, results_dir, device=args.device, models=models,
+        inference_mask_rows=tuple(dict.fromkeys(args.inference_masks_rows)),
+    )
     print(f"results written to {results_dir / 'results.md'} and {results_dir / 'results.json'}")
     return 0
 
@@ -193,6 +196,15 @@ def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="also train and evaluate the model on the simulator's bead positions (a diagnostic "
         "upper bound for the keypoint detector; not in the paper)",
+    )
+    from lerobot_graph_transporter.evaluation.results import INFERENCE_MASK_ROWS
+
+    p.add_argument(
+        "--inference-masks-rows", nargs="*", default=["pick_only"], choices=sorted(INFERENCE_MASK_ROWS),
+        metavar="SETTING",
+        help="also evaluate the trained Graph-Transporter acting with these --policy.inference_masks "
+        "settings, each its own results row (no retraining): pick_only leaves the goal mask out, none "
+        "both masks (docs/benchmarks.md section 3); the flag with no setting adds no such row",
     )
 
 

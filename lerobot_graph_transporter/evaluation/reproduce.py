@@ -6,7 +6,8 @@ Steps (each skipped when its output exists, so an interrupted run resumes):
    with it frozen and the no-graph baseline with ``lerobot-train`` on the train split, same
    steps, batch and seed;
 3. imitation error of each on the test split and success on held-out tasks with
-   ``lerobot-eval`` (``evaluation.checkpoint``);
+   ``lerobot-eval`` (``evaluation.checkpoint``); the trained Graph-Transporter once more for each
+   ``inference_masks`` setting asked for (the same weights acting with fewer masks);
 4. ``results.md`` / ``results.json`` and figures.
 """
 
@@ -24,7 +25,12 @@ from lerobot_graph_transporter.demonstrations.generate import episodes_of, gener
 from lerobot_graph_transporter.demonstrations.plan import GenerationPlan
 from lerobot_graph_transporter.evaluation import figures, lerobot_runs
 from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED, evaluate_checkpoint
-from lerobot_graph_transporter.evaluation.results import read_notes, results_markdown, write_results
+from lerobot_graph_transporter.evaluation.results import (
+    INFERENCE_MASK_ROWS,
+    read_notes,
+    results_markdown,
+    write_results,
+)
 from lerobot_graph_transporter.keypoint_pretraining import DetectorTraining, pretrain_detector
 
 MODEL_ARGS = {
@@ -111,7 +117,13 @@ def reproduce(
     device: str = "cpu",
     models: tuple[str, ...] = ("graph_transporter", "baseline"),
     progress: bool = True,
+    inference_mask_rows: tuple[str, ...] = (),
 ) -> dict:
+    unknown = [s for s in inference_mask_rows if s not in INFERENCE_MASK_ROWS]
+    if unknown:
+        raise ValueError(f"unknown inference_masks rows {unknown}; choose from {sorted(INFERENCE_MASK_ROWS)}")
+    if inference_mask_rows and "graph_transporter" not in models:
+        raise ValueError("inference_masks rows re-evaluate the trained Graph-Transporter: train it too")
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     (output_dir / "preset.json").write_text(json.dumps({preset_name: asdict(preset)}, indent=2))
@@ -169,24 +181,31 @@ def reproduce(
         )
         if not already:
             times.add(f"train {model}", time.perf_counter() - t0)
-    for model in models:
+    # (results key, checkpoint, inference_masks override): every trained model as trained, then
+    # the Graph-Transporter once per extra setting, kept under its own key and folders.
+    evaluations = [(m, checkpoints[m], None) for m in models]
+    graph = checkpoints.get("graph_transporter")
+    evaluations += [(INFERENCE_MASK_ROWS[s], graph, s) for s in inference_mask_rows]
+    for key, checkpoint, masks in evaluations:
+        setting = "" if masks is None else f" with inference_masks={masks}"
         print(
-            f"[3/4] {model}: imitation error on the test split, lerobot-eval on "
-            f"{preset.eval_episodes} held-out tasks per object",
+            f"[3/4] {key}: imitation error on the test split, lerobot-eval on "
+            f"{preset.eval_episodes} held-out tasks per object{setting}",
             flush=True,
         )
-        ours[model] = evaluate_checkpoint(
-            checkpoints[model],
+        ours[key] = evaluate_checkpoint(
+            checkpoint,
             root,
             repo_id,
-            imitation_cache=output_dir / "imitation" / f"{model}.json",
-            eval_dir=output_dir / "eval" / model,
+            imitation_cache=output_dir / "imitation" / f"{key}.json",
+            eval_dir=output_dir / "eval" / key,
             eval_episodes=preset.eval_episodes,
             seed=preset.eval_seed,
             eval_batch_size=preset.eval_batch_size,
             device=device,
             progress=progress,
             spent=times.add,
+            inference_masks=masks,
         )
 
     print("[4/4] results and figures", flush=True)

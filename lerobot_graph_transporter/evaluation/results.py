@@ -7,10 +7,18 @@ from pathlib import Path
 
 from lerobot_graph_transporter.evaluation.metrics import paired_success, wilson_interval
 
-MODELS = ("graph_transporter", "baseline", "ground_truth_keypoints")
+INFERENCE_MASK_ROWS = {
+    "pick_only": "graph_transporter_goal_mask_off",
+    "none": "graph_transporter_masks_off",
+}
+"""``inference_masks`` setting -> results key of the Graph-Transporter checkpoint evaluated with it
+(the same trained model acting without the goal mask, or without both; docs/benchmarks.md §3)."""
+MODELS = ("graph_transporter", *INFERENCE_MASK_ROWS.values(), "baseline", "ground_truth_keypoints")
 OBJECTS = ("rope", "ring")
 MODEL_TITLES = {
     "graph_transporter": "Graph-Transporter",
+    "graph_transporter_goal_mask_off": "Graph-Transporter, goal mask left out when acting (`pick_only`)",
+    "graph_transporter_masks_off": "Graph-Transporter, both masks left out when acting (`none`)",
     "baseline": "Transporter without graph",
     "ground_truth_keypoints": "Graph-Transporter, simulator keypoints (diagnostic)",
 }
@@ -32,6 +40,8 @@ PAPER = {
     # Not in the paper: the same model with the simulator's bead positions as keypoints, an upper
     # bound that separates the keypoint detector's share of the error from the rest.
     "ground_truth_keypoints": {"rope": dict(_NO_PAPER), "ring": dict(_NO_PAPER)},
+    # Not in the paper either: its trained model run with fewer masks (no retraining).
+    **{key: {"rope": dict(_NO_PAPER), "ring": dict(_NO_PAPER)} for key in INFERENCE_MASK_ROWS.values()},
 }
 
 
