@@ -353,3 +353,45 @@ def test_reproduce_cli_asks_for_the_goal_mask_row_unless_told_otherwise(monkeypa
     assert rows == [("pick_only",), (), ("none", "pick_only")]
     with pytest.raises(SystemExit):
         cli_main(["reproduce", *dirs, "--inference-masks-rows", "as_trained"])
+
+
+def test_fisher_exact_p_on_known_tables():
+    from lerobot_graph_transporter.evaluation.metrics import fisher_exact_p
+
+    # Fisher's tea-tasting style table [[1, 9], [11, 3]]: two-sided p = 0.002759 (textbook value).
+    assert fisher_exact_p(1, 10, 11, 14) == pytest.approx(0.002759, abs=1e-6)
+    assert fisher_exact_p(5, 10, 5, 10) == pytest.approx(1.0)
+    assert fisher_exact_p(3, 10, 7, 10) == pytest.approx(fisher_exact_p(7, 10, 3, 10))
+    with pytest.raises(ValueError):
+        fisher_exact_p(11, 10, 0, 10)
+
+
+def test_pool_seeds_script_pools_runs_and_pairs_them_run_by_run(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from lerobot_graph_transporter.evaluation.metrics import fisher_exact_p
+
+    def summary(name, rope, ring):
+        path = tmp_path / f"{name}.json"
+        runs = {"rope": {"episode_successes": rope}, "ring": {"episode_successes": ring}}
+        path.write_text(json.dumps(runs))
+        return str(path)
+
+    t, f = True, False
+    new = [summary("a0", [t, t, t, f], [t] * 4), summary("a1", [t, t, f, f], [t] * 4)]
+    old = [summary("b0", [f, f, t, f], [t] * 4), summary("b1", [f, t, f, t], [t] * 4)]
+    other = summary("c", [t, f, f, f], [f] * 4)
+    script = Path(__file__).resolve().parent.parent / "scripts" / "pool_seeds.py"
+    out = subprocess.run(
+        [sys.executable, str(script), f"new={','.join(new)}", f"old={','.join(old)}", f"other={other}"],
+        capture_output=True, text=True, check=True,
+    ).stdout
+    # rope: new solves 5/8; against old run by run: run 0 gains 2 loses 0, run 1 gains 1 loses 1.
+    assert "| rope | new | 2 | 5 / 8 (62.5 %) |" in out
+    assert f"| rope | old | 2 | 3 / 8 (37.5 %) | 14-69 % | 1 / 3, {mcnemar_exact_p(1, 3):.3g} |" in out
+    # other has one run: unpaired only.
+    assert f"| ring | other | 1 | 0 / 4 (0.0 %) | 0-49 % |  | {fisher_exact_p(0, 4, 8, 8):.3g} |" in out
+    bad = subprocess.run([sys.executable, str(script), "new"], capture_output=True, text=True)
+    assert bad.returncode != 0 and "LABEL=PATH" in bad.stderr

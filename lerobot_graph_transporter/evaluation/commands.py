@@ -72,7 +72,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load_run(label: str, path: Path) -> dict:
+def load_run(label: str, path: Path) -> dict:
     """Per-object successes of one evaluated checkpoint: an ``evaluate`` summary.json, or a folder
     holding lerobot-eval's ``rope/`` and ``ring/`` outputs (``evaluate``'s or ``reproduce``'s
     ``eval/<model>``)."""
@@ -103,7 +103,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         label, sep, path = run.partition("=")
         if not sep or not label:
             raise ValueError(f"expected LABEL=PATH, got {run!r}")
-        runs[label] = _load_run(label, Path(path))
+        runs[label] = load_run(label, Path(path))
     if len(runs) < 2:
         raise ValueError("compare needs at least two LABEL=PATH runs")
     (ref_label, ref), *others = runs.items()

@@ -1,5 +1,5 @@
-"""The paper's metrics: imitation error (its equations 1 and 2), success-rate intervals, and a
-paired comparison of two models' successes on the same held-out tasks."""
+"""The paper's metrics: imitation error (its equations 1 and 2), success-rate intervals, and
+comparisons of two models' successes (paired on the same held-out tasks, or unpaired)."""
 
 from __future__ import annotations
 
@@ -49,6 +49,25 @@ def mcnemar_exact_p(only_a: int, only_b: int) -> float:
         return 1.0
     tail = sum(math.comb(n, i) for i in range(min(only_a, only_b) + 1))
     return min(1.0, 2 * tail / 2**n)
+
+
+def fisher_exact_p(successes_a: int, n_a: int, successes_b: int, n_b: int) -> float:
+    """Two-sided exact Fisher test of two success rates measured on different tasks or runs.
+
+    For comparisons that cannot be paired task by task (pooled seeds of one model against another
+    model's runs): the probability, given the total number of successes, of a split between the
+    two at most as likely as the one observed (hypergeometric).
+    """
+    if n_a <= 0 or n_b <= 0 or not 0 <= successes_a <= n_a or not 0 <= successes_b <= n_b:
+        raise ValueError(f"need 0 <= successes <= n > 0, got {successes_a}/{n_a} and {successes_b}/{n_b}")
+    total = successes_a + successes_b
+
+    def prob(k: int) -> float:
+        return math.comb(n_a, k) * math.comb(n_b, total - k) / math.comb(n_a + n_b, total)
+
+    observed = prob(successes_a)
+    support = range(max(0, total - n_b), min(n_a, total) + 1)
+    return min(1.0, sum(q for k in support if (q := prob(k)) <= observed * (1 + 1e-9)))
 
 
 def paired_success(a: Sequence[bool], b: Sequence[bool]) -> dict[str, float]:
