@@ -21,7 +21,8 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
             "Run the oracle (the paper's Algorithm 1) on random rope and rope-ring tasks and save "
             "every action as a LeRobotDataset frame. Defaults follow the paper: 500 tasks per "
             "object, split 400/50/50. Interrupted runs resume where they stopped when the same "
-            "command is run again."
+            "command is run again. With --policy.path the episodes are a trained checkpoint's "
+            "rollouts labelled by the oracle instead (DAgger; docs/design.md)."
         ),
     )
     p.add_argument("--root", type=Path, default=DEFAULT_ROOT, help="dataset folder")
@@ -36,6 +37,29 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
         "--task-range",
         default=None,
         help="START:END slice of the task plan, to shard generation across machines",
+    )
+    p.add_argument(
+        "--policy.path",
+        dest="policy_path",
+        default=None,
+        help="DAgger: let this checkpoint act and record the oracle's action for every state it "
+        "visits (episodes kept whether solved or not), instead of the oracle's own demonstrations. "
+        "Combine with the demonstrations by `graph-transporter merge` and fine-tune on both",
+    )
+    from lerobot_graph_transporter.configuration_graph_transporter import INFERENCE_MASKS
+
+    p.add_argument(
+        "--policy.inference_masks",
+        dest="inference_masks",
+        default=None,
+        choices=INFERENCE_MASKS,
+        help="with --policy.path: the masks the checkpoint acts with (default: its own setting)",
+    )
+    p.add_argument(
+        "--oracle-share",
+        type=float,
+        default=0.0,
+        help="with --policy.path: chance that a step executes the oracle's action instead (DAgger's beta)",
     )
     p.add_argument("--push-to-hub", action="store_true", help="upload the dataset when done")
     p.add_argument("--private", action="store_true", help="with --push-to-hub: a private repo")
@@ -52,6 +76,9 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         seed=args.seed,
         val_fraction=args.val_fraction,
         test_fraction=args.test_fraction,
+        behaviour_policy=None if args.policy_path is None else str(args.policy_path),
+        inference_masks=args.inference_masks,
+        oracle_share=args.oracle_share,
     )
     _check_repo_id(args.repo_id)
     report = generate(
@@ -106,14 +133,16 @@ def _cmd_episodes(args: argparse.Namespace) -> int:
 def _add_merge(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "merge",
-        help="merge datasets generated as shards (--task-range) of one plan",
+        help="merge datasets: shards (--task-range) of one plan, or demonstrations with DAgger rollouts",
         description=(
-            "Merge shard datasets made by `generate --task-range` with the same --seed and "
-            "--tasks-per-object, using LeRobot's aggregate_datasets, and carry the object / split "
-            "bookkeeping along."
+            "Merge datasets made by `graph-transporter generate`, using LeRobot's aggregate_datasets, "
+            "and carry the object / split bookkeeping along. Shards of one plan (`generate "
+            "--task-range` with the same settings) must not overlap; datasets of different plans "
+            "(e.g. the oracle's demonstrations and `generate --policy.path` rollouts) are combined "
+            "as they are, each episode keeping its split."
         ),
     )
-    p.add_argument("shards", nargs="+", type=Path, help="shard dataset folders, in task order")
+    p.add_argument("shards", nargs="+", type=Path, help="dataset folders, in the order wanted")
     p.add_argument("--root", type=Path, required=True, help="new folder for the merged dataset")
     p.add_argument("--repo-id", default=DEFAULT_REPO_ID, help="repo id of the merged dataset")
 

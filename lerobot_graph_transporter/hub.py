@@ -186,6 +186,17 @@ def dataset_card_kwargs(root: Path) -> dict:
         for obj, c in counts.items()
     )
     plan = sidecar["plan"]
+    made_with = (
+        f"`graph-transporter generate --tasks-per-object {plan['tasks_per_object']} --seed {plan['seed']}`"
+    )
+    if plan.get("behaviour_policy"):
+        made_with += f" --policy.path {plan['behaviour_policy']} (DAgger rollouts labelled by the oracle)"
+    if sidecar.get("sources"):
+        made_with += (
+            ", then `graph-transporter merge` of "
+            + ", ".join(f"`{s['root']}`" for s in sidecar["sources"])
+            + " (each episode's `source` in `meta/graph_transporter.json`)"
+        )
     description = f"""Oracle demonstrations for goal-conditioned rearrangement of a rope (24 beads) and a rope
 ring (32 beads) in PyBullet, after [Graph-Transporter]({PAPER_URL}). Each episode is one task: a
 crumpled start and a goal shape (rope: line, L, V, N, random; ring: circle, square, moved, random).
@@ -199,10 +210,10 @@ Features: `observation.images.top` (current top-down RGB), `observation.images.g
 |---|---|---|---|
 {rows}
 
-Episodes of each split are contiguous (`splits` in `meta/info.json`); the object and split of every
-episode are in `meta/graph_transporter.json`. Made with `graph-transporter generate
---tasks-per-object {plan["tasks_per_object"]} --seed {plan["seed"]}` ({sidecar["skipped"]} tasks
-skipped as already solved, {sidecar["dropped"]} dropped as unsolved by the oracle).
+The object and split of every episode are in `meta/graph_transporter.json` (`graph-transporter
+episodes --split train` lists one split for `--dataset.episodes`). Made with {made_with}
+({sidecar["skipped"]} tasks skipped as already solved, {sidecar["dropped"]} dropped as unsolved by the
+oracle).
 Install the env with `{INSTALL}`; evaluate a policy with `lerobot-eval --env.type=deformable`."""
     return {"dataset_description": description, "paper": PAPER_URL, "citation_bibtex": CITATION}
 

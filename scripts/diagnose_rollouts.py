@@ -2,7 +2,7 @@
 
 ``lerobot-eval`` records success and the number of actions, not how close an episode came.
 This rolls a checkpoint out on held-out tasks (seeds from 100,000, one env, batch 1) with
-LeRobot's own observation conversion and the checkpoint's processors, records the env's
+LeRobot's own observation conversion and the checkpoint's processors (``PolicyActor``), records the env's
 mean-bead distance after every action, and prints, for solved and failed episodes apart: the
 distance at the start, the end and its minimum, the share of actions that made it worse, and
 missed picks. ``--output`` keeps the per-episode traces as JSON.
@@ -20,24 +20,16 @@ from pathlib import Path
 import numpy as np
 from gym_deformable import MAX_EPISODE_STEPS as MAX_ACTIONS
 
+from lerobot_graph_transporter.demonstrations.dagger import PolicyActor
 from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED
 
 
-def rollout(policy, preprocessor, postprocessor, env, seed: int) -> dict:
-    import torch
-    from lerobot.envs.utils import preprocess_observation
-
+def rollout(actor: PolicyActor, env, seed: int) -> dict:
     obs, info = env.reset(seed=seed)
-    policy.reset()
+    actor.reset()
     distances, missed = [info["distance"]], 0
     for _ in range(MAX_ACTIONS):
-        batched = {
-            k: {kk: vv[None] for kk, vv in v.items()} if isinstance(v, dict) else v[None]
-            for k, v in obs.items()
-        }
-        with torch.no_grad():
-            action = postprocessor(policy.select_action(preprocessor(preprocess_observation(batched))))
-        obs, _, solved, _, info = env.step(np.asarray(action[0], dtype=np.float32))
+        obs, _, solved, _, info = env.step(actor(obs))
         distances.append(info["distance"])
         missed += int(not info["pick_succeeded"])
         if solved:
@@ -68,6 +60,13 @@ def main() -> None:
     parser.add_argument("--task", required=True, choices=["Rope-v0", "RopeRing-v0"])
     parser.add_argument("--episodes", type=int, default=40, help="held-out tasks (seeds from 100,000)")
     parser.add_argument("--output", type=Path, default=None, help="write the per-episode traces here")
+    parser.add_argument(
+        "--policy.inference_masks",
+        dest="inference_masks",
+        default=None,
+        choices=["as_trained", "pick_only", "none"],
+        help="override the checkpoint's masks while it acts",
+    )
     args = parser.parse_args()
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
@@ -75,12 +74,10 @@ def main() -> None:
     import gymnasium as gym
     from tqdm.auto import tqdm
 
-    from lerobot_graph_transporter.evaluation.imitation import load_policy
-
-    policy, preprocessor, postprocessor = load_policy(args.policy_path)
+    actor = PolicyActor(args.policy_path, args.inference_masks)
     env = gym.make(f"gym_deformable/{args.task}")
     episodes = [
-        rollout(policy, preprocessor, postprocessor, env, EVAL_SEED + k)
+        rollout(actor, env, EVAL_SEED + k)
         for k in tqdm(range(args.episodes), desc=args.task)
     ]
     env.close()

@@ -247,7 +247,9 @@ def test_shards_merge_with_lerobots_aggregation(tmp_path, tiny_plan, tiny_datase
     for i in range(len(ds)):
         assert torch.equal(ds[i]["action"], whole[i]["action"])
     assert episodes_of(merged, "train") == episodes_of(tiny_dataset, "train")
-    with pytest.raises(ValueError, match="overlap"):
-        from lerobot_graph_transporter.demonstrations.generate import merge
+    from lerobot_graph_transporter.demonstrations.generate import merge
 
-        merge([a, a], tmp_path / "again", "test/again")
+    overlapping = tmp_path / "shard_overlap"
+    generate(overlapping, TINY_REPO_ID, tiny_plan, workers=1, task_range="1:2", progress=False)
+    with pytest.raises(ValueError, match="overlap"):
+        merge([a, overlapping], tmp_path / "again", "test/again")

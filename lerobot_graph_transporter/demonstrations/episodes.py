@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_graph_transporter.demonstrations.dagger import Behaviour
 from lerobot_graph_transporter.demonstrations.plan import TaskSpec
 
 STATUS_KEPT = "kept"
@@ -30,6 +31,7 @@ class EpisodeResult:
     seconds: float
     skipped: int = 0  # draws of this slot already solved at reset
     dropped: int = 0  # draws of this slot the oracle did not solve
+    solved: bool = True  # False only for a behaviour policy's rollout that ran out of actions
     top: np.ndarray | None = None  # (T, H, W, 3) uint8, the image before each action
     goal: np.ndarray | None = None  # (H, W, 3) uint8
     actions: np.ndarray | None = None  # (T, 4) float32
@@ -44,6 +46,7 @@ class EpisodeResult:
             "seconds": self.seconds,
             "skipped": self.skipped,
             "dropped": self.dropped,
+            "solved": self.solved,
         }
 
 
@@ -63,18 +66,29 @@ def _env_for(obj: str):
 MAX_ATTEMPTS = 8
 
 
-def run_task(task: TaskSpec, max_actions: int = 20, max_attempts: int = MAX_ATTEMPTS) -> EpisodeResult:
+def run_task(
+    task: TaskSpec,
+    max_actions: int = 20,
+    max_attempts: int = MAX_ATTEMPTS,
+    behaviour: Behaviour | None = None,
+) -> EpisodeResult:
     """Solve one task slot with the oracle (the paper's Algorithm 1), recording every frame.
 
     A draw that is already solved at reset is skipped, one the oracle cannot solve within
     ``max_actions`` is dropped, and the slot draws again (seeds derived from the slot's), so
-    every split keeps its planned size and the paper's 400/50/50 holds exactly."""
+    every split keeps its planned size and the paper's 400/50/50 holds exactly.
+
+    With ``behaviour`` the checkpoint acts instead (the oracle with probability
+    ``oracle_share``, drawn from the task's seed) and every frame's label is still the oracle's
+    action for that state; the rollout is kept whether or not it solves the task."""
     import time
 
+    from lerobot_graph_transporter.demonstrations.dagger import actor_for
     from lerobot_graph_transporter.demonstrations.plan import task_seed
 
     start = time.perf_counter()
     env = _env_for(task.object)
+    actor = None if behaviour is None else actor_for(behaviour)
     skipped = dropped = 0
     info: dict = {}
     for attempt in range(max_attempts):
@@ -85,15 +99,22 @@ def run_task(task: TaskSpec, max_actions: int = 20, max_attempts: int = MAX_ATTE
             continue
         tops, actions, states = [], [], []
         goal = obs["pixels"]["goal"].copy()
+        if actor is not None:
+            actor.reset()
+        coin = np.random.default_rng(seed)
         for _ in range(max_actions):
-            action = env.oracle_action()
+            oracle = env.oracle_action()
             tops.append(obs["pixels"]["top"].copy())
             states.append(obs["environment_state"].copy())
-            actions.append(np.asarray(action, dtype=np.float32))
-            obs, _, terminated, _, info = env.step(action)
+            actions.append(np.asarray(oracle, dtype=np.float32))
+            if actor is not None and coin.random() >= behaviour.oracle_share:
+                executed = actor(obs)
+            else:
+                executed = oracle
+            obs, _, terminated, _, info = env.step(executed)
             if info["is_success"] or terminated:
                 break
-        if not info["is_success"]:
+        if not info["is_success"] and actor is None:
             dropped += 1
             continue
         return EpisodeResult(
@@ -104,6 +125,7 @@ def run_task(task: TaskSpec, max_actions: int = 20, max_attempts: int = MAX_ATTE
             time.perf_counter() - start,
             skipped=skipped,
             dropped=dropped,
+            solved=bool(info["is_success"]),
             top=np.stack(tops),
             goal=goal,
             actions=np.stack(actions),

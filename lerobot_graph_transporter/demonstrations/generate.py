@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_graph_transporter.demonstrations.dagger import Behaviour
 from lerobot_graph_transporter.demonstrations.episodes import (
     STATUS_DROPPED,
     STATUS_KEPT,
@@ -87,6 +88,8 @@ class GenerationReport:
     seconds: float = 0.0
     lengths: dict[str, list[int]] = field(default_factory=dict)
     already_complete: bool = False
+    behaviour_policy: str | None = None
+    solved: int = 0
 
     def summary(self) -> str:
         lines = [
@@ -96,6 +99,12 @@ class GenerationReport:
             + (f"  slots lost: {self.lost}" if self.lost else ""),
             f"frames: {self.frames}",
         ]
+        if self.behaviour_policy is not None:
+            lines.insert(
+                1,
+                f"episodes: rollouts of {self.behaviour_policy} labelled by the oracle (DAgger); "
+                f"the policy solved {self.solved} of {self.kept} within the action budget",
+            )
         for obj, lens in self.lengths.items():
             if lens:
                 a = np.asarray(lens)
@@ -135,23 +144,39 @@ def _check_root(root: Path, staging: Path, plan: GenerationPlan, task_range: ran
             )
 
 
+def _check_behaviour(behaviour: Behaviour) -> None:
+    """Load the checkpoint here once, so a wrong path fails before any worker starts."""
+    from lerobot_graph_transporter.demonstrations.dagger import actor_for
+
+    try:
+        actor_for(behaviour)
+    except Exception as e:  # from_pretrained raises several kinds for a bad path or repo id
+        raise ValueError(
+            f"--policy.path {behaviour.policy_path}: not a loadable graph_transporter checkpoint "
+            f"({type(e).__name__}: {e})"
+        ) from e
+
+
 def _worker_init() -> None:
     import torch  # noqa: F401  (imported by LeRobot anyway; keep each worker single-threaded)
 
     torch.set_num_threads(1)
 
 
-def _run(args: tuple[TaskSpec, int, str]) -> tuple[int, str, int]:
-    task, max_actions, staging = args
-    result = run_task(task, max_actions)
+def _run(args: tuple[TaskSpec, int, str, Behaviour | None]) -> tuple[int, str, int, bool]:
+    task, max_actions, staging, behaviour = args
+    if behaviour is None:
+        result = run_task(task, max_actions)
+    else:
+        result = run_task(task, max_actions, behaviour=behaviour)
     save_episode_file(Path(staging), result)
-    return task.index, result.status, result.n_actions
+    return task.index, result.status, result.n_actions, result.solved
 
 
 def _run_tasks(
     todo: list[TaskSpec], plan: GenerationPlan, staging: Path, workers: int
-) -> Iterator[tuple[int, str, int]]:
-    jobs = [(t, plan.max_actions, str(staging)) for t in todo]
+) -> Iterator[tuple[int, str, int, bool]]:
+    jobs = [(t, plan.max_actions, str(staging), plan.behaviour()) for t in todo]
     if workers <= 1:
         for job in jobs:
             yield _run(job)
@@ -188,6 +213,8 @@ def generate(
     selected = parse_range(task_range, len(tasks))
     _check_root(root, staging, plan, selected)
     report = GenerationReport(root=root, n_tasks=len(selected))
+    if plan.behaviour_policy is not None and not (root / SIDECAR).exists():
+        _check_behaviour(plan.behaviour())
     if (root / SIDECAR).exists():
         report.already_complete = True
         _fill_report(report, json.loads((root / SIDECAR).read_text()))
@@ -208,15 +235,17 @@ def generate(
         dynamic_ncols=True,
     )
     statuses: Counter[str] = Counter()
-    for _, status, n_actions in _run_tasks(todo, plan, staging, workers):
+    for _, status, n_actions, solved in _run_tasks(todo, plan, staging, workers):
         statuses[status] += 1
+        statuses["solved"] += solved
         actions += n_actions
         bar.update(1)
-        bar.set_postfix(
-            actions=actions,
-            act_per_s=f"{actions / max(time.perf_counter() - start, 1e-9):.1f}",
-            lost=statuses[STATUS_DROPPED],
-        )
+        postfix = {"actions": actions, "act_per_s": f"{actions / max(time.perf_counter() - start, 1e-9):.1f}"}
+        if plan.behaviour_policy is None:
+            postfix["lost"] = statuses[STATUS_DROPPED]
+        else:  # the behaviour policy's own success so far, this run's tasks only
+            postfix["solved"] = f"{statuses['solved']}/{statuses[STATUS_KEPT]}"
+        bar.set_postfix(postfix)
     bar.close()
     _assemble(root, repo_id, plan, selected, staging, progress)
     _fill_report(report, json.loads((root / SIDECAR).read_text()))
@@ -231,6 +260,8 @@ def _fill_report(report: GenerationReport, sidecar: dict) -> None:
     report.dropped = sidecar["dropped"]
     report.lost = sidecar.get("lost_slots", 0)
     report.frames = sum(e["n_actions"] for e in sidecar["episodes"])
+    report.solved = sum(e.get("solved", True) for e in sidecar["episodes"])
+    report.behaviour_policy = sidecar["plan"].get("behaviour_policy")
     lengths: dict[str, list[int]] = {}
     for e in sidecar["episodes"]:
         lengths.setdefault(e["object"], []).append(e["n_actions"])
@@ -299,6 +330,7 @@ def _assemble(
                 "seed": meta["task"]["seed"],
                 "n_actions": meta["n_actions"],
                 "final_distance": meta["final_distance"],
+                "solved": meta.get("solved", True),
             }
         )
     dataset.finalize()
@@ -388,23 +420,32 @@ def write_sequence_length_figure(root: Path, lengths: dict[str, list[int]]) -> P
 
 
 def merge(shards: list[Path], root: Path, repo_id: str) -> GenerationReport:
-    """Merge shards of one plan (``--task-range`` runs) with LeRobot's ``aggregate_datasets``,
-    carrying our per-episode bookkeeping along (episodes keep the shards' order)."""
+    """Merge datasets with LeRobot's ``aggregate_datasets``, carrying our per-episode
+    bookkeeping along (episodes keep the inputs' order, each remembers its ``source``).
+
+    Inputs of one plan are shards (``--task-range`` runs) and must not overlap; inputs of
+    different plans are simply combined, e.g. oracle demonstrations and DAgger rollouts
+    (``generate --policy.path``) for fine-tuning on both."""
     from lerobot.datasets.aggregate import aggregate_datasets
 
     if len(shards) < 2:
-        raise ValueError("merge needs at least two shard folders")
+        raise ValueError("merge needs at least two dataset folders")
     root = Path(root)
     if root.exists():
         raise ValueError(f"--root {root} exists; merge writes a new dataset")
+    if len({Path(s).resolve() for s in shards}) < len(shards):
+        raise ValueError(f"a dataset is listed twice: {[str(s) for s in shards]}")
     sidecars = [load_sidecar(Path(s)) for s in shards]
-    plans = {json.dumps(s["plan"], sort_keys=True) for s in sidecars}
-    if len(plans) != 1:
-        raise ValueError("the shards were generated with different plans (seed / tasks per object)")
-    ranges = sorted(tuple(s["task_range"]) for s in sidecars)
-    for (_, end), (start, _) in zip(ranges, ranges[1:], strict=False):
-        if start < end:
-            raise ValueError(f"shards overlap in task indices: {ranges}")
+    by_plan: dict[str, list[tuple[int, int]]] = {}
+    for sidecar in sidecars:
+        by_plan.setdefault(json.dumps(sidecar["plan"], sort_keys=True), []).append(
+            tuple(sidecar["task_range"])
+        )
+    for ranges in by_plan.values():
+        ranges.sort()
+        for (_, end), (start, _) in zip(ranges, ranges[1:], strict=False):
+            if start < end:
+                raise ValueError(f"shards of one plan overlap in task indices: {ranges}")
     aggregate_datasets(
         [f"local/{Path(s).name}" for s in shards],
         repo_id,
@@ -412,13 +453,18 @@ def merge(shards: list[Path], root: Path, repo_id: str) -> GenerationReport:
         aggr_root=root,
     )
     episodes: list[dict] = []
-    for sidecar in sidecars:
+    for source, sidecar in enumerate(sidecars):
         for e in sidecar["episodes"]:
-            episodes.append({**e, "episode_index": len(episodes)})
+            episodes.append({**e, "episode_index": len(episodes), "source": source})
+    ranges = sorted(tuple(s["task_range"]) for s in sidecars)
     merged = {
         "plan": sidecars[0]["plan"],
         "task_range": [ranges[0][0], ranges[-1][1]],
         "shards": [str(s) for s in shards],
+        "sources": [
+            {"root": str(s), "plan": c["plan"], "task_range": c["task_range"]}
+            for s, c in zip(shards, sidecars, strict=True)
+        ],
         "skipped": sum(s["skipped"] for s in sidecars),
         "dropped": sum(s["dropped"] for s in sidecars),
         "lost_slots": sum(s.get("lost_slots", 0) for s in sidecars),

@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 from gym_deformable.env import TASK_DESCRIPTIONS
 
+from lerobot_graph_transporter.demonstrations.dagger import Behaviour
+
 OBJECTS = ("rope", "ring")
 SPLITS = ("train", "val", "test")
 TASK_TEXT = TASK_DESCRIPTIONS  # the same words the env reports, so train and eval agree
@@ -28,7 +30,13 @@ class TaskSpec:
 
 @dataclass(frozen=True)
 class GenerationPlan:
-    """Everything that decides a dataset's content; stored beside it to detect mismatches."""
+    """Everything that decides a dataset's content; stored beside it to detect mismatches.
+
+    With ``behaviour_policy`` (a checkpoint) the episodes are that policy's own rollouts, each
+    visited state labelled with the oracle's action (DAgger's data aggregation): the states a
+    trained policy reaches after its own mistakes, which oracle demonstrations never show.
+    ``oracle_share`` is the chance that a step executes the oracle's action instead (DAgger's
+    beta); ``inference_masks`` overrides the checkpoint's setting while it acts."""
 
     tasks_per_object: int = 500
     objects: tuple[str, ...] = OBJECTS
@@ -36,6 +44,9 @@ class GenerationPlan:
     val_fraction: float = 0.1
     test_fraction: float = 0.1
     max_actions: int = 20
+    behaviour_policy: str | None = None
+    inference_masks: str | None = None
+    oracle_share: float = 0.0
 
     def __post_init__(self) -> None:
         if self.tasks_per_object < 1:
@@ -52,6 +63,22 @@ class GenerationPlan:
             raise ValueError("val and test fractions must be >= 0 and sum to less than 1")
         if self.max_actions < 1:
             raise ValueError(f"max_actions must be >= 1, got {self.max_actions}")
+        if not 0.0 <= self.oracle_share <= 1.0:
+            raise ValueError(f"--oracle-share must be in [0, 1], got {self.oracle_share}")
+        if self.behaviour_policy is None and (self.inference_masks is not None or self.oracle_share):
+            raise ValueError("--policy.inference_masks and --oracle-share need --policy.path")
+        if self.inference_masks is not None:
+            from lerobot_graph_transporter.configuration_graph_transporter import INFERENCE_MASKS
+
+            if self.inference_masks not in INFERENCE_MASKS:
+                raise ValueError(
+                    f"--policy.inference_masks must be one of {INFERENCE_MASKS}, got {self.inference_masks!r}"
+                )
+
+    def behaviour(self) -> Behaviour | None:
+        if self.behaviour_policy is None:
+            return None
+        return Behaviour(self.behaviour_policy, self.inference_masks, self.oracle_share)
 
     @property
     def n_tasks(self) -> int:
@@ -85,6 +112,7 @@ class GenerationPlan:
 
     @classmethod
     def from_json(cls, d: dict) -> GenerationPlan:
+        """Also reads plans written before the DAgger fields existed (they take their defaults)."""
         d = dict(d)
         d["objects"] = tuple(d["objects"])
         return cls(**d)
