@@ -32,7 +32,8 @@ def rollouts(checkpoint, tmp_path_factory):
         max_actions=4,
         behaviour_policy=checkpoint,
     )
-    generate(root, TINY_REPO_ID, plan, workers=1, progress=False)
+    report = generate(root, TINY_REPO_ID, plan, workers=1, progress=False)
+    (root.parent / "summary.txt").write_text(report.summary())
     return root
 
 
@@ -46,6 +47,10 @@ def test_rollouts_follow_the_policy_and_carry_the_oracles_labels(rollouts, check
     from gym_deformable.env import DeformableEnv
 
     sidecar, ds = load_sidecar(rollouts), _load(rollouts)
+    assert "DAgger" in (rollouts / "sequence_lengths.md").read_text()
+    summary = (rollouts.parent / "summary.txt").read_text()
+    solved = sum(e["solved"] for e in sidecar["episodes"])
+    assert f"the policy solved {solved} of 2" in summary and "dropped" not in summary
     assert sidecar["plan"]["behaviour_policy"] == checkpoint
     episodes = sidecar["episodes"]
     assert len(episodes) == 2 and all(e["split"] == "train" for e in episodes)

@@ -95,7 +95,13 @@ class GenerationReport:
         lines = [
             f"dataset: {self.root}",
             f"task slots: {self.n_tasks}  episodes kept: {self.kept}  draws skipped (solved at "
-            f"start): {self.skipped}  draws dropped (oracle failed within 20 actions): {self.dropped}"
+            f"start): {self.skipped}"
+            # rollouts are kept solved or not; only the oracle's own episodes can be dropped
+            + (
+                ""
+                if self.behaviour_policy
+                else f"  draws dropped (oracle failed within 20 actions): {self.dropped}"
+            )
             + (f"  slots lost: {self.lost}" if self.lost else ""),
             f"frames: {self.frames}",
         ]
@@ -250,7 +256,7 @@ def generate(
     _assemble(root, repo_id, plan, selected, staging, progress)
     _fill_report(report, json.loads((root / SIDECAR).read_text()))
     report.seconds = time.perf_counter() - start
-    write_sequence_length_figure(root, report.lengths)
+    write_sequence_length_figure(root, report.lengths, rollouts=plan.behaviour_policy is not None)
     return report
 
 
@@ -381,8 +387,9 @@ def episodes_of(root: Path, split: str | None = None, obj: str | None = None) ->
     ]
 
 
-def write_sequence_length_figure(root: Path, lengths: dict[str, list[int]]) -> Path:
-    """The paper's Fig. 5: how many actions the oracle needed, per object."""
+def write_sequence_length_figure(root: Path, lengths: dict[str, list[int]], rollouts: bool = False) -> Path:
+    """The paper's Fig. 5: how many actions the oracle needed, per object (with ``rollouts``: how
+    many a behaviour policy took, capped by the action budget)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -393,7 +400,11 @@ def write_sequence_length_figure(root: Path, lengths: dict[str, list[int]]) -> P
     labels = {"rope": "rope", "ring": "rope ring"}
     for obj, lens in lengths.items():
         ax.hist(lens, bins=bins, alpha=0.6, label=f"{labels.get(obj, obj)} (n={len(lens)})")
-    ax.set_xlabel("sequence length (oracle actions)")
+    ax.set_xlabel(
+        "sequence length (policy actions, oracle-labelled)"
+        if rollouts
+        else "sequence length (oracle actions)"
+    )
     ax.set_ylabel("episodes")
     ax.set_title("Distribution of sequence lengths")
     ax.legend()
@@ -414,7 +425,10 @@ def write_sequence_length_figure(root: Path, lengths: dict[str, list[int]]) -> P
                 f"| {labels.get(obj, obj)} | {len(a)} | {a.mean():.1f} | {np.median(a):.0f} | "
                 f"{a.min()} | {a.max()} | {np.mean((a >= 4) & (a <= 19)):.0%} |"
             )
-    lines += ["", "The paper: lengths mostly from 4 to 19 actions (its Fig. 5)."]
+    if rollouts:
+        lines += ["", "Rollouts of a trained policy (DAgger); 20 actions = not solved within the budget."]
+    else:
+        lines += ["", "The paper: lengths mostly from 4 to 19 actions (its Fig. 5)."]
     (Path(root) / "sequence_lengths.md").write_text("\n".join(lines) + "\n")
     return png
 
