@@ -119,11 +119,11 @@ def test_interrupted_run_resumes_to_the_same_dataset(tmp_path, monkeypatch, tiny
     real = generate_mod.run_task
     calls = {"n": 0}
 
-    def flaky(task, max_actions=20):
+    def flaky(task, max_actions=20, **kwargs):
         calls["n"] += 1
         if calls["n"] == 4:
             raise KeyboardInterrupt
-        return real(task, max_actions)
+        return real(task, max_actions, **kwargs)
 
     monkeypatch.setattr(generate_mod, "run_task", flaky)
     with pytest.raises(KeyboardInterrupt):

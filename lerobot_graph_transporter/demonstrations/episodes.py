@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_graph_transporter.demonstrations.dagger import Behaviour
+from lerobot_graph_transporter.demonstrations.dagger import Behaviour, actor_for
 from lerobot_graph_transporter.demonstrations.plan import TaskSpec
 
 STATUS_KEPT = "kept"
@@ -83,7 +83,6 @@ def run_task(
     action for that state; the rollout is kept whether or not it solves the task."""
     import time
 
-    from lerobot_graph_transporter.demonstrations.dagger import actor_for
     from lerobot_graph_transporter.demonstrations.plan import task_seed
 
     start = time.perf_counter()

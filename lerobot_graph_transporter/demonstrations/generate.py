@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_graph_transporter.demonstrations.dagger import Behaviour
+from lerobot_graph_transporter.demonstrations.dagger import Behaviour, actor_for
 from lerobot_graph_transporter.demonstrations.episodes import (
     STATUS_DROPPED,
     STATUS_KEPT,
@@ -152,8 +152,6 @@ def _check_root(root: Path, staging: Path, plan: GenerationPlan, task_range: ran
 
 def _check_behaviour(behaviour: Behaviour) -> None:
     """Load the checkpoint here once, so a wrong path fails before any worker starts."""
-    from lerobot_graph_transporter.demonstrations.dagger import actor_for
-
     try:
         actor_for(behaviour)
     except Exception as e:  # from_pretrained raises several kinds for a bad path or repo id
@@ -171,10 +169,7 @@ def _worker_init() -> None:
 
 def _run(args: tuple[TaskSpec, int, str, Behaviour | None]) -> tuple[int, str, int, bool]:
     task, max_actions, staging, behaviour = args
-    if behaviour is None:
-        result = run_task(task, max_actions)
-    else:
-        result = run_task(task, max_actions, behaviour=behaviour)
+    result = run_task(task, max_actions, behaviour=behaviour)
     save_episode_file(Path(staging), result)
     return task.index, result.status, result.n_actions, result.solved
 
@@ -219,12 +214,12 @@ def generate(
     selected = parse_range(task_range, len(tasks))
     _check_root(root, staging, plan, selected)
     report = GenerationReport(root=root, n_tasks=len(selected))
-    if plan.behaviour_policy is not None and not (root / SIDECAR).exists():
-        _check_behaviour(plan.behaviour())
     if (root / SIDECAR).exists():
         report.already_complete = True
         _fill_report(report, json.loads((root / SIDECAR).read_text()))
         return report
+    if plan.behaviour_policy is not None:
+        _check_behaviour(plan.behaviour())
 
     staging.mkdir(parents=True, exist_ok=True)
     plan.save(staging / "plan.json")
@@ -241,16 +236,17 @@ def generate(
         dynamic_ncols=True,
     )
     statuses: Counter[str] = Counter()
+    solved_so_far = 0
     for _, status, n_actions, solved in _run_tasks(todo, plan, staging, workers):
         statuses[status] += 1
-        statuses["solved"] += solved
+        solved_so_far += solved
         actions += n_actions
         bar.update(1)
         postfix = {"actions": actions, "act_per_s": f"{actions / max(time.perf_counter() - start, 1e-9):.1f}"}
         if plan.behaviour_policy is None:
             postfix["lost"] = statuses[STATUS_DROPPED]
         else:  # the behaviour policy's own success so far, this run's tasks only
-            postfix["solved"] = f"{statuses['solved']}/{statuses[STATUS_KEPT]}"
+            postfix["solved"] = f"{solved_so_far}/{statuses[STATUS_KEPT]}"
         bar.set_postfix(postfix)
     bar.close()
     _assemble(root, repo_id, plan, selected, staging, progress)
@@ -474,7 +470,6 @@ def merge(shards: list[Path], root: Path, repo_id: str) -> GenerationReport:
     merged = {
         "plan": sidecars[0]["plan"],
         "task_range": [ranges[0][0], ranges[-1][1]],
-        "shards": [str(s) for s in shards],
         "sources": [
             {"root": str(s), "plan": c["plan"], "task_range": c["task_range"]}
             for s, c in zip(shards, sidecars, strict=True)
