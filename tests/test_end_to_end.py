@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
+import sys
 
 import pytest
 from conftest import BIN, SMALL, TINY_REPO_ID, subprocess_env
@@ -205,3 +206,38 @@ def test_evaluate_with_other_inference_masks_keeps_its_own_measurements(trained,
         assert summary[obj]["n_tasks"] == 1
         # lerobot-eval itself ran the policy with the override on top of the checkpoint's config
         assert "'inference_masks': 'pick_only'" in (out / "eval_masks_pick_only" / f"{obj}.log").read_text()
+
+
+def test_logged_runs_get_their_thread_cap_and_label(tmp_path, capsys):
+    """The cap reaches the child's environment (torch reads it at start-up), echoed lines carry
+    the run's name so that side-by-side logs stay readable."""
+    probe = "import os; print('step:1 threads', os.environ['OMP_NUM_THREADS'], os.environ['MKL_NUM_THREADS'])"
+    log = tmp_path / "probe.log"
+    lerobot_runs._run_logged([sys.executable, "-c", probe], log, echo=True, threads=1, label="graph")
+    assert "step:1 threads 1 1" in log.read_text()
+    assert "[graph] step:1 threads 1 1" in capsys.readouterr().out
+
+
+def test_side_by_side_trains_every_run_and_raises_a_failure_after_the_rest(trained, tiny_dataset, capsys):
+    """One run failing neither stops nor hides the others; its error is raised once all end."""
+    copy = trained.parent / "side_by_side"
+    shutil.copytree(trained, copy, symlinks=True)
+    cfg_path = copy / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+    cfg = json.loads(cfg_path.read_text())
+    cfg["output_dir"] = str(copy)
+    cfg_path.write_text(json.dumps(cfg))
+    common = dict(
+        dataset_root=tiny_dataset, repo_id=TINY_REPO_ID, episodes=[0, 1], steps=4, batch_size=2, seed=1,
+        echo=False, num_workers=0,
+    )
+    runs = {
+        "resumed": dict(train_dir=copy, policy_args=SMALL, **common),
+        "broken": dict(train_dir=trained.parent / "broken", policy_args=[*SMALL, "--policy.knn=99"],
+                       **common),
+    }
+    with pytest.raises(RuntimeError, match="lerobot-train failed"):
+        lerobot_runs.train_side_by_side(runs, jobs=2)
+    assert lerobot_runs.trained_steps(copy) == 4
+    assert "[broken] training failed" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="jobs must be >= 1"):
+        lerobot_runs.train_side_by_side(runs, jobs=0)

@@ -2,6 +2,7 @@
 
 import json
 import math
+import os
 from dataclasses import replace
 
 import numpy as np
@@ -304,7 +305,8 @@ def test_reproduce_adds_a_row_per_inference_masks_setting_of_the_same_checkpoint
     trained = []
     monkeypatch.setattr(reproduce_module.lerobot_runs, "trained_steps", lambda run: 0)
     monkeypatch.setattr(reproduce_module.lerobot_runs, "train",
-                        lambda run, *a, **k: trained.append(run.name) or run / "pretrained_model")
+                        lambda train_dir, **k: trained.append((train_dir.name, k["threads"]))
+                        or train_dir / "pretrained_model")
     monkeypatch.setattr(reproduce_module.figures, "make_all", lambda *a, **k: [])
     calls = []
 
@@ -319,7 +321,9 @@ def test_reproduce_adds_a_row_per_inference_masks_setting_of_the_same_checkpoint
     preset = reproduce_module.PRESETS["demo"]
     ours = reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results",
                                       progress=False, inference_mask_rows=("pick_only",))
-    assert trained == ["graph_transporter", "baseline"]  # nothing trained for the extra row
+    # nothing trained for the extra row; the two models side by side, the cores shared out
+    threads = max(1, (os.cpu_count() or 1) // 2)
+    assert sorted(trained) == [("baseline", threads), ("graph_transporter", threads)]
     assert calls[-1] == ("graph_transporter", "pick_only", "graph_transporter_goal_mask_off.json",
                          "graph_transporter_goal_mask_off")
     assert [c[1] for c in calls[:-1]] == [None, None]

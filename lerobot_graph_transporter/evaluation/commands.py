@@ -178,6 +178,10 @@ PRESET_FLAGS = {
     "--eval-episodes": ("eval_episodes", "held-out tasks per object"),
     "--detector-steps": ("detector_steps", "keypoint detector pretraining steps"),
     "--workers": ("workers", "simulation processes for generation"),
+    "--train-jobs": (
+        "train_jobs",
+        "models trained at once, the CPU cores shared out evenly (1: one after the other with all cores)",
+    ),
 }
 
 

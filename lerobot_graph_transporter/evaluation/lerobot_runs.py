@@ -12,7 +12,10 @@ import re
 import shutil
 import subprocess
 import sys
+from collections.abc import Mapping
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
+from typing import Any
 
 _STEP_RE = re.compile(r"step:(\S+) .*?loss:([0-9.eE+-]+)")
 _METRIC_RE = re.compile(r"(\w+):([0-9.eE+-]+)")
@@ -29,11 +32,16 @@ def lerobot_executable(name: str) -> str:
     return found
 
 
-def _run_logged(cmd: list[str], log_path: Path, echo: bool) -> None:
+def _run_logged(
+    cmd: list[str], log_path: Path, echo: bool, threads: int | None = None, label: str = ""
+) -> None:
     log_path.parent.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ)
     env.setdefault("HF_HUB_OFFLINE", "1")
     env.setdefault("WANDB_MODE", "disabled")
+    if threads is not None:  # torch's intra-op pool follows OMP_NUM_THREADS at start-up
+        env["OMP_NUM_THREADS"] = env["MKL_NUM_THREADS"] = str(threads)
+    prefix = f"[{label}] " if label else ""
     with open(log_path, "a") as log:
         log.write("$ " + " ".join(cmd) + "\n")
         log.flush()
@@ -42,7 +50,7 @@ def _run_logged(cmd: list[str], log_path: Path, echo: bool) -> None:
         for line in proc.stdout:
             log.write(line)
             if echo and ("step:" in line or "Error" in line or "error" in line):
-                print("   ", line.rstrip()[-160:], flush=True)
+                print("   ", prefix + line.rstrip()[-160:], flush=True)
         code = proc.wait()
     if code != 0:
         tail = "".join(log_path.read_text().splitlines(keepends=True)[-30:])
@@ -75,8 +83,11 @@ def train(
     save_freq: int | None = None,
     num_workers: int = 1,
     echo: bool = True,
+    threads: int | None = None,
 ) -> Path:
-    """Train (or resume, or skip when done) one policy with ``lerobot-train``."""
+    """Train (or resume, or skip when done) one policy with ``lerobot-train``.
+
+    ``threads`` caps its CPU threads (default: torch's, all cores)."""
     done = trained_steps(train_dir)
     log = train_dir.with_name(train_dir.name + ".log")
     if done >= steps:
@@ -112,8 +123,34 @@ def train(
             f"--num_workers={num_workers}",
             "--wandb.enable=false",
         ]
-    _run_logged(cmd, log, echo)
+    _run_logged(cmd, log, echo, threads=threads, label=train_dir.name if threads is not None else "")
     return checkpoint_dir(train_dir)
+
+
+def train_side_by_side(runs: Mapping[str, Mapping[str, Any]], jobs: int) -> dict[str, Path]:
+    """``train`` each of ``runs`` (name -> its keyword arguments), ``jobs`` at a time, the CPU's
+    cores shared out evenly.
+
+    Why: with batch 8 the convolutions keep two cores only partly busy, so on a small CPU two
+    one-thread trainings side by side finish well before the same two one after the other
+    (docs/benchmarks.md section 2). Every run is resumable, so a failure in one stops nothing
+    else; the first failure is raised once all have ended."""
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
+    jobs = min(jobs, len(runs))
+    if jobs <= 1:
+        return {name: train(**kwargs) for name, kwargs in runs.items()}
+    threads = max(1, (os.cpu_count() or 1) // jobs)
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        futures = {pool.submit(train, **{"threads": threads, **args}): name for name, args in runs.items()}
+        errors: list[BaseException] = []
+        for future in as_completed(futures):
+            if (error := future.exception()) is not None:
+                errors.append(error)
+                print(f"    [{futures[future]}] training failed: {str(error).splitlines()[0]}", flush=True)
+    if errors:
+        raise errors[0]
+    return {name: future.result() for future, name in futures.items()}
 
 
 def learning_curve(train_log: Path) -> list[dict[str, float]]:

@@ -48,6 +48,7 @@ class Preset:
     eval_episodes: int
     detector_steps: int = 1500
     workers: int = 2
+    train_jobs: int = 2  # models trained at once, the cores shared out (lerobot_runs.train_side_by_side)
     eval_batch_size: int = 2  # lerobot-eval runs this many envs in parallel processes
     seed: int = 0
     eval_seed: int = EVAL_SEED
@@ -162,15 +163,17 @@ def reproduce(
         if not already:
             times.add("pretrain detector", time.perf_counter() - t0)
         model_args["graph_transporter"] += detector_report["policy_flags"]
-    for model in models:
-        print(f"[2/4] training {model}: {preset.steps} steps, batch {preset.batch_size}", flush=True)
-        t0 = time.perf_counter()
-        already = lerobot_runs.trained_steps(output_dir / "train" / model) >= preset.steps
-        checkpoints[model] = lerobot_runs.train(
-            output_dir / "train" / model,
-            root,
-            repo_id,
-            train_episodes,
+    together = f", {min(preset.train_jobs, len(models))} at a time" if preset.train_jobs > 1 else ""
+    print(f"[2/4] training {', '.join(models)}: {preset.steps} steps, batch {preset.batch_size}{together}",
+          flush=True)
+    t0 = time.perf_counter()
+    pending = [m for m in models if lerobot_runs.trained_steps(output_dir / "train" / m) < preset.steps]
+    runs = {
+        model: dict(
+            train_dir=output_dir / "train" / model,
+            dataset_root=root,
+            repo_id=repo_id,
+            episodes=train_episodes,
             steps=preset.steps,
             batch_size=preset.batch_size,
             seed=preset.seed,
@@ -179,8 +182,11 @@ def reproduce(
             log_freq=max(preset.steps // 30, 1),
             echo=progress,
         )
-        if not already:
-            times.add(f"train {model}", time.perf_counter() - t0)
+        for model in models
+    }
+    checkpoints.update(lerobot_runs.train_side_by_side(runs, jobs=preset.train_jobs))
+    if pending:
+        times.add(f"train {' + '.join(pending)}", time.perf_counter() - t0)
     # (results key, checkpoint, inference_masks override): every trained model as trained, then
     # the Graph-Transporter once per extra setting, kept under its own key and folders.
     evaluations = [(m, checkpoints[m], None) for m in models]
