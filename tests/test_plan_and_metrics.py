@@ -399,3 +399,22 @@ def test_pool_seeds_script_pools_runs_and_pairs_them_run_by_run(tmp_path):
     assert f"| ring | other | 1 | 0 / 4 (0.0 %) | 0-49 % |  | {fisher_exact_p(0, 4, 8, 8):.3g} |" in out
     bad = subprocess.run([sys.executable, str(script), "new"], capture_output=True, text=True)
     assert bad.returncode != 0 and "LABEL=PATH" in bad.stderr
+
+
+def test_side_by_side_gives_runs_already_done_no_share_of_the_cores(monkeypatch, tmp_path):
+    """A resumed reproduce whose first model is done trains the other with every core."""
+    from lerobot_graph_transporter.evaluation import lerobot_runs
+
+    done = {"graph_transporter": 10, "baseline": 4}
+    monkeypatch.setattr(lerobot_runs, "trained_steps", lambda train_dir: done[train_dir.name])
+    calls = []
+    monkeypatch.setattr(lerobot_runs, "train",
+                        lambda train_dir, **k: calls.append((train_dir.name, k)) or train_dir)
+    runs = {name: dict(train_dir=tmp_path / name, steps=10) for name in done}
+    assert lerobot_runs.train_side_by_side(runs, jobs=2) == {name: tmp_path / name for name in done}
+    assert [("threads" in k) for _, k in calls] == [False, False]  # one job: no cap
+    done["graph_transporter"] = 0
+    calls.clear()
+    lerobot_runs.train_side_by_side(runs, jobs=2)
+    assert sorted(name for name, _ in calls) == ["baseline", "graph_transporter"]
+    assert {k["threads"] for _, k in calls} == {max(1, (os.cpu_count() or 1) // 2)}

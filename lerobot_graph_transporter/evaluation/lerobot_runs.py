@@ -132,12 +132,14 @@ def train_side_by_side(runs: Mapping[str, Mapping[str, Any]], jobs: int) -> dict
     cores shared out evenly.
 
     Why: with batch 8 the convolutions keep two cores only partly busy, so on a small CPU two
-    one-thread trainings side by side finish well before the same two one after the other
-    (docs/benchmarks.md section 2). Every run is resumable, so a failure in one stops nothing
-    else; the first failure is raised once all have ended."""
+    one-thread trainings side by side can finish before the same two one after the other
+    (measured in docs/benchmarks.md section 3). Runs already trained to their steps take no
+    share of the cores. Every run is resumable, so a failure in one stops nothing else; the
+    first failure is raised once all have ended."""
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
-    jobs = min(jobs, len(runs))
+    to_train = [name for name, args in runs.items() if trained_steps(args["train_dir"]) < args["steps"]]
+    jobs = min(jobs, len(to_train))
     if jobs <= 1:
         return {name: train(**kwargs) for name, kwargs in runs.items()}
     threads = max(1, (os.cpu_count() or 1) // jobs)
