@@ -211,11 +211,13 @@ def test_evaluate_with_other_inference_masks_keeps_its_own_measurements(trained,
 def test_logged_runs_get_their_thread_cap_and_label(tmp_path, capsys):
     """The cap reaches the child's environment (torch reads it at start-up), echoed lines carry
     the run's name so that side-by-side logs stay readable."""
-    probe = "import os; print('step:1 threads', os.environ['OMP_NUM_THREADS'], os.environ['MKL_NUM_THREADS'])"
+    probe = ("import os; print('OSError: torchcodec noise'); e = os.environ; "
+             "print('INFO ot_train.py step:1 threads', e['OMP_NUM_THREADS'], e['MKL_NUM_THREADS'])")
     log = tmp_path / "probe.log"
     lerobot_runs._run_logged([sys.executable, "-c", probe], log, echo=True, threads=1, label="graph")
+    assert "OSError: torchcodec noise" in log.read_text()
     assert "step:1 threads 1 1" in log.read_text()
-    assert "[graph] step:1 threads 1 1" in capsys.readouterr().out
+    assert capsys.readouterr().out == "    [graph] step:1 threads 1 1\n"  # progress only, from its step on
 
 
 def test_side_by_side_trains_every_run_and_raises_a_failure_after_the_rest(trained, tiny_dataset, capsys):

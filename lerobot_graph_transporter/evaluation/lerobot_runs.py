@@ -49,8 +49,10 @@ def _run_logged(
         assert proc.stdout is not None
         for line in proc.stdout:
             log.write(line)
-            if echo and ("step:" in line or "Error" in line or "error" in line):
-                print("   ", prefix + line.rstrip()[-160:], flush=True)
+            # Progress lines only, from their step on: LeRobot's tracebacks of the torchcodec
+            # fallback are harmless noise, and a real failure's log tail is raised below.
+            if echo and "step:" in line:
+                print("   ", prefix + line[line.index("step:") :].rstrip()[:200], flush=True)
         code = proc.wait()
     if code != 0:
         tail = "".join(log_path.read_text().splitlines(keepends=True)[-30:])
