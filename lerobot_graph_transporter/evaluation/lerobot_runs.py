@@ -135,9 +135,9 @@ def train_side_by_side(runs: Mapping[str, Mapping[str, Any]], jobs: int) -> dict
 
     Why: with batch 8 the convolutions keep two cores only partly busy, so on a small CPU two
     one-thread trainings side by side can finish before the same two one after the other
-    (estimated, not yet timed on one machine: docs/benchmarks.md section 3). Runs already trained to their steps take no
-    share of the cores. Every run is resumable, so a failure in one stops nothing else; the
-    first failure is raised once all have ended."""
+    (estimated, not yet timed on one machine: docs/benchmarks.md section 3). Runs already
+    trained to their steps take no share of the cores. Every run is resumable, so a failure in
+    one stops nothing else; the first failure is raised once all have ended."""
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
     to_train = [name for name, args in runs.items() if trained_steps(args["train_dir"]) < args["steps"]]
