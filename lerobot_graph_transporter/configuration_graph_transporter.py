@@ -11,6 +11,7 @@ from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 
 KEYPOINT_SOURCES = ("learned", "ground_truth")
 INFERENCE_MASKS = ("as_trained", "pick_only", "none")
+TEST_TIME_AUGMENTATIONS = ("none", "rotations", "dihedral")
 
 
 @PreTrainedConfig.register_subclass("graph_transporter")
@@ -58,6 +59,12 @@ class GraphTransporterConfig(PreTrainedConfig):
             went from 34 % to 48.5 % (rope) and from 34 % to 42.5 % (ring) success, and
             ``"pick_only"`` did as well (docs/benchmarks.md section 3). Needs a model trained with
             ``keypoint_masks``.
+        test_time_augmentation: Not in the paper; training is unchanged. ``"none"`` (default) acts
+            on the images as they are; ``"rotations"`` (4 views) and ``"dihedral"`` (8: the
+            quarter turns, each also mirrored) run the model on the images and keypoints turned
+            and mirrored, and average the pick and place probabilities, turned back, before each
+            argmax (``model.symmetry``). It costs that many forward passes per action
+            (docs/benchmarks.md section 3 has what it measures). Needs square images.
         mask_std: Standard deviation of the Gaussian masks M_t and M_g, in the [-1, 1]
             normalised image frame (the authors' code: inverse std 10, i.e. 0.1).
         crop_size: Side of the query crop and of the place kernel, in pixels. The paper's 64 px
@@ -104,6 +111,7 @@ class GraphTransporterConfig(PreTrainedConfig):
     graph_offset: bool = True
     shared_graph_encoder: bool = False
     inference_masks: str = "as_trained"
+    test_time_augmentation: str = "none"
     mask_std: float = 0.1
     crop_size: int = 32
     fcn_width: int = 16
@@ -169,6 +177,7 @@ class GraphTransporterConfig(PreTrainedConfig):
                 "shared_graph_encoder changes the graph offset; it needs use_graph=true and graph_offset=true"
             )
         self.validate_inference_masks()
+        self.validate_test_time_augmentation()
         if self.knn >= self.num_keypoints:
             raise ValueError(f"knn ({self.knn}) must be smaller than num_keypoints ({self.num_keypoints})")
         if self.crop_size % 2:
@@ -198,6 +207,14 @@ class GraphTransporterConfig(PreTrainedConfig):
             raise ValueError(
                 f"inference_masks={self.inference_masks!r} leaves out masks this model does not have "
                 "(it needs use_graph=true and keypoint_masks=true)"
+            )
+
+    def validate_test_time_augmentation(self) -> None:
+        """Also called after ``test_time_augmentation`` is changed on a loaded checkpoint's config."""
+        if self.test_time_augmentation not in TEST_TIME_AUGMENTATIONS:
+            raise ValueError(
+                f"test_time_augmentation must be one of {TEST_TIME_AUGMENTATIONS}, "
+                f"got {self.test_time_augmentation!r}"
             )
 
     @property
@@ -262,6 +279,8 @@ class GraphTransporterConfig(PreTrainedConfig):
         if self.se2_augmentation and height != width:
             # the rotation is a plain 2x2 one in the [-1, 1] frame only for square images
             raise ValueError(f"se2_augmentation needs square images, got {height}x{width}")
+        if self.test_time_augmentation != "none" and height != width:
+            raise ValueError(f"test_time_augmentation needs square images, got {height}x{width}")
         if self.crop_size > min(height, width):
             raise ValueError(f"crop_size {self.crop_size} exceeds the image size {height}x{width}")
         if self.keypoint_source == "ground_truth" and self.env_state_key not in self.input_features:

@@ -22,6 +22,7 @@ from torch import Tensor
 from lerobot_graph_transporter.configuration_graph_transporter import GraphTransporterConfig
 from lerobot_graph_transporter.model.augmentation import PlanarTransform, random_planar_transform
 from lerobot_graph_transporter.model.keypoints import KeypointDetector, pixels_to_keypoints
+from lerobot_graph_transporter.model.symmetry import SYMMETRIES
 from lerobot_graph_transporter.model.transporter import (
     GraphTransporterNet,
     argmax_rc,
@@ -322,7 +323,9 @@ class GraphTransporterPolicy(PreTrainedPolicy):
     def _predict(
         self, current: Tensor, goal: Tensor, kp_current: Tensor | None, kp_goal: Tensor | None
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        # Read at every call, so that ``config.inference_masks`` set on a loaded policy applies.
+        # Read at every call, so that ``config.inference_masks`` (and ``test_time_augmentation``)
+        # set on a loaded policy applies.
+        self.config.validate_test_time_augmentation()
         return self.net.predict(
             current,
             goal,
@@ -330,6 +333,7 @@ class GraphTransporterPolicy(PreTrainedPolicy):
             kp_goal,
             pick_mask=self.config.pick_mask_at_inference,
             place_mask=self.config.place_mask_at_inference,
+            symmetries=SYMMETRIES[self.config.test_time_augmentation],
         )
 
     def load_detector(self, path: str | Path) -> None:

@@ -132,6 +132,23 @@ def main() -> None:
             keypoint_source="ground_truth",
         ),
         measure("Transporter without graph", args.device, args.batch_size, args.steps, use_graph=False),
+        # Training is the same; only select_action runs the model once per symmetry.
+        measure(
+            "Graph-Transporter (frozen detector), test_time_augmentation=dihedral",
+            args.device,
+            args.batch_size,
+            args.steps,
+            train_detector=False,
+            test_time_augmentation="dihedral",
+        ),
+        measure(
+            "Transporter without graph, test_time_augmentation=dihedral",
+            args.device,
+            args.batch_size,
+            args.steps,
+            use_graph=False,
+            test_time_augmentation="dihedral",
+        ),
     ]
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(

@@ -206,6 +206,13 @@ def test_evaluate_with_other_inference_masks_keeps_its_own_measurements(trained,
         assert summary[obj]["n_tasks"] == 1
         # lerobot-eval itself ran the policy with the override on top of the checkpoint's config
         assert "'inference_masks': 'pick_only'" in (out / "eval_masks_pick_only" / f"{obj}.log").read_text()
+    # test-time augmentation is another measurement again, and reaches lerobot-eval the same way
+    assert cli_main([*args[:-1], "--policy.test_time_augmentation=dihedral"]) == 0
+    summary = json.loads((out / "summary_tta_dihedral.json").read_text())
+    assert summary["test_time_augmentation"] == "dihedral" and summary["inference_masks"] is None
+    assert (out / "imitation_test_tta_dihedral.json").exists()
+    log = (out / "eval_tta_dihedral" / "rope.log").read_text()
+    assert "'test_time_augmentation': 'dihedral'" in log and "'inference_masks': 'as_trained'" in log
 
 
 def test_logged_runs_get_their_thread_cap_and_label(tmp_path, capsys):

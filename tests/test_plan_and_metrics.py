@@ -289,9 +289,9 @@ def test_pipeline_flags_override_only_what_is_given(monkeypatch, tmp_path, capsy
     assert f"paper {paper.steps}" in capsys.readouterr().out
 
 
-def test_reproduce_adds_a_row_per_inference_masks_setting_of_the_same_checkpoint(monkeypatch, tmp_path):
-    """The extra rows re-evaluate the trained Graph-Transporter (no training) with the override,
-    each in its own caches, and reach results.json/md and the paired table."""
+def _stub_reproduce_stages(monkeypatch) -> tuple:
+    """``reproduce`` with its data, detector, training and figures stubbed: the module and the
+    list that each training call appends ``(run name, threads)`` to."""
     from types import SimpleNamespace
 
     from lerobot_graph_transporter.evaluation import reproduce as reproduce_module
@@ -308,6 +308,13 @@ def test_reproduce_adds_a_row_per_inference_masks_setting_of_the_same_checkpoint
                         lambda train_dir, **k: trained.append((train_dir.name, k["threads"]))
                         or train_dir / "pretrained_model")
     monkeypatch.setattr(reproduce_module.figures, "make_all", lambda *a, **k: [])
+    return reproduce_module, trained
+
+
+def test_reproduce_adds_a_row_per_inference_masks_setting_of_the_same_checkpoint(monkeypatch, tmp_path):
+    """The extra rows re-evaluate the trained Graph-Transporter (no training) with the override,
+    each in its own caches, and reach results.json/md and the paired table."""
+    reproduce_module, trained = _stub_reproduce_stages(monkeypatch)
     calls = []
 
     def fake_evaluate(checkpoint, root, repo_id, imitation_cache, eval_dir, inference_masks=None, **kw):
@@ -344,19 +351,78 @@ def test_reproduce_adds_a_row_per_inference_masks_setting_of_the_same_checkpoint
                                    models=("baseline",), progress=False, inference_mask_rows=("none",))
 
 
+def test_reproduce_adds_a_test_time_augmentation_row_for_every_row(monkeypatch, tmp_path):
+    """Each row (every model, each mask row) is evaluated once more with the augmentation, under
+    its own key and caches, with its own mask setting kept; the rows reach results.md in order."""
+    reproduce_module, trained = _stub_reproduce_stages(monkeypatch)
+    calls = []
+
+    def fake_evaluate(checkpoint, root, repo_id, imitation_cache, eval_dir, inference_masks=None,
+                      test_time_augmentation=None, **kw):
+        calls.append((eval_dir.name, checkpoint.parent.name, inference_masks, test_time_augmentation,
+                      imitation_cache.name))
+        solved = [test_time_augmentation is not None] * 2 + [False, True]
+        return {obj: {"e_pick": 0.05, "e_place": 0.04, "success_rate": sum(solved) / 4, "n_tasks": 4,
+                      "successes": sum(solved), "episode_successes": solved,
+                      "mean_actions_successful": 5.0} for obj in ("rope", "ring")}
+
+    monkeypatch.setattr(reproduce_module, "evaluate_checkpoint", fake_evaluate)
+    preset = reproduce_module.PRESETS["demo"]
+    ours = reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results", progress=False,
+                                      inference_mask_rows=("pick_only",),
+                                      test_time_augmentation_rows=("dihedral",))
+    assert sorted(name for name, _ in trained) == ["baseline", "graph_transporter"]  # none for extra rows
+    assert calls == [
+        ("graph_transporter", "graph_transporter", None, None, "graph_transporter.json"),
+        ("baseline", "baseline", None, None, "baseline.json"),
+        ("graph_transporter_goal_mask_off", "graph_transporter", "pick_only", None,
+         "graph_transporter_goal_mask_off.json"),
+        ("graph_transporter_tta_dihedral", "graph_transporter", None, "dihedral",
+         "graph_transporter_tta_dihedral.json"),
+        ("baseline_tta_dihedral", "baseline", None, "dihedral", "baseline_tta_dihedral.json"),
+        ("graph_transporter_goal_mask_off_tta_dihedral", "graph_transporter", "pick_only", "dihedral",
+         "graph_transporter_goal_mask_off_tta_dihedral.json"),
+    ]
+    assert ours["baseline_tta_dihedral"]["rope"]["successes"] == 3
+    data = json.loads((tmp_path / "results" / "results.json").read_text())
+    assert data["graph_transporter_goal_mask_off_tta_dihedral"]["ring"]["success_rate"] == 0.75
+    md = (tmp_path / "results" / "results.md").read_text()
+    suffix = ", test-time augmentation over 8 turns and mirrors (`dihedral`)"
+    rows = [line.split(" | ")[0] for line in md.splitlines() if line.split(" | ")[1:2] == ["ours"]]
+    assert rows == [f"| {t}" for t in (
+        "Graph-Transporter", f"Graph-Transporter{suffix}",
+        "Graph-Transporter, goal mask left out when acting (`pick_only`)",
+        f"Graph-Transporter, goal mask left out when acting (`pick_only`){suffix}",
+        "Transporter without graph", f"Transporter without graph{suffix}",
+    )]
+    assert f"| Transporter without graph{suffix} | rope | n/a | 75 % |" in md
+    assert f"| Graph-Transporter{suffix} | rope | 2 | 0 | {mcnemar_exact_p(2, 0):.3f} |" in md
+    with pytest.raises(ValueError, match="unknown test_time_augmentation rows"):
+        reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results",
+                                   progress=False, test_time_augmentation_rows=("none",))
+
+
 def test_reproduce_cli_asks_for_the_goal_mask_row_unless_told_otherwise(monkeypatch, tmp_path):
     from lerobot_graph_transporter.cli import main as cli_main
     from lerobot_graph_transporter.evaluation import reproduce as reproduce_module
 
-    rows = []
-    monkeypatch.setattr(reproduce_module, "reproduce", lambda *a, **k: rows.append(k["inference_mask_rows"]))
+    rows, tta_rows = [], []
+    monkeypatch.setattr(
+        reproduce_module, "reproduce",
+        lambda *a, **k: rows.append(k["inference_mask_rows"])
+        or tta_rows.append(k["test_time_augmentation_rows"]),
+    )
     dirs = ["--output-dir", str(tmp_path), "--results-dir", str(tmp_path)]
     assert cli_main(["reproduce", *dirs]) == 0
     assert cli_main(["demo", "--output-dir", str(tmp_path), "--inference-masks-rows"]) == 0
     assert cli_main(["reproduce", *dirs, "--inference-masks-rows", "none", "pick_only", "none"]) == 0
     assert rows == [("pick_only",), (), ("none", "pick_only")]
+    assert cli_main(["reproduce", *dirs, "--test-time-augmentation-rows", "dihedral", "dihedral"]) == 0
+    assert tta_rows == [(), (), (), ("dihedral",)]  # none unless asked for
     with pytest.raises(SystemExit):
         cli_main(["reproduce", *dirs, "--inference-masks-rows", "as_trained"])
+    with pytest.raises(SystemExit):
+        cli_main(["reproduce", *dirs, "--test-time-augmentation-rows", "none"])
 
 
 def test_fisher_exact_p_on_known_tables():

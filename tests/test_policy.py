@@ -10,6 +10,7 @@ from gym_deformable.state import ENV_STATE_DIM
 from lerobot.configs.types import FeatureType, PolicyFeature
 
 from lerobot_graph_transporter.configuration_graph_transporter import GraphTransporterConfig
+from lerobot_graph_transporter.model.symmetry import SYMMETRIES
 from lerobot_graph_transporter.modeling_graph_transporter import (
     GraphTransporterPolicy,
     pixel_index_to_table,
@@ -82,6 +83,7 @@ def test_plugin_is_found_by_lerobots_discovery():
         ({"inference_masks": "goal_only"}, "inference_masks must be one of"),
         ({"use_graph": False, "inference_masks": "none"}, "keypoint_masks=true"),
         ({"keypoint_masks": False, "inference_masks": "pick_only"}, "keypoint_masks=true"),
+        ({"test_time_augmentation": "flips"}, "test_time_augmentation must be one of"),
     ],
 )
 def test_invalid_config_values_are_rejected(kwargs, message):
@@ -189,13 +191,18 @@ def test_mask_ablation_reaches_the_net_and_round_trips(tmp_path):
     assert GraphTransporterPolicy(small_config()).net.use_masks  # the paper's masks by default
 
 
-def test_inference_masks_change_only_acting_and_apply_to_a_loaded_policy(tmp_path):
+def _untrained_policy_and_inputs():
+    """A seeded untrained graph policy in eval mode, a batch of 3 and the net's inputs for it."""
     torch.manual_seed(0)
     policy = GraphTransporterPolicy(small_config())
     policy.eval()
     batch = _batch(3)
     current, goal, _, _ = policy._images(batch)
-    kp_current, kp_goal = policy.keypoints(batch)
+    return policy, batch, current, goal, *policy.keypoints(batch)
+
+
+def test_inference_masks_change_only_acting_and_apply_to_a_loaded_policy(tmp_path):
+    policy, batch, current, goal, kp_current, kp_goal = _untrained_policy_and_inputs()
     size = current.shape[-2]
 
     def acted(pick_mask, place_mask):
@@ -222,6 +229,28 @@ def test_inference_masks_change_only_acting_and_apply_to_a_loaded_policy(tmp_pat
     policy.config.inference_masks = "none"
     policy.save_pretrained(tmp_path / "none")
     assert GraphTransporterPolicy.from_pretrained(tmp_path / "none").config.inference_masks == "none"
+
+
+def test_test_time_augmentation_averages_views_and_applies_to_a_loaded_policy(tmp_path):
+    policy, batch, current, goal, kp_current, kp_goal = _untrained_policy_and_inputs()
+    policy.save_pretrained(tmp_path / "ckpt")
+    loaded = GraphTransporterPolicy.from_pretrained(tmp_path / "ckpt")
+    loaded.eval()
+    plain = loaded.select_action(batch)
+    assert loaded.config.test_time_augmentation == "none"
+    loaded.config.test_time_augmentation = "dihedral"  # read at every call, as evaluate sets it
+    pick_rc, place_rc, _, _ = policy.net.predict(
+        current, goal, kp_current, kp_goal, symmetries=SYMMETRIES["dihedral"]
+    )
+    size = current.shape[-2]
+    expected = torch.cat([pixel_index_to_table(pick_rc, size), pixel_index_to_table(place_rc, size)], -1)
+    assert torch.equal(loaded.select_action(batch), expected)
+    assert not torch.equal(expected, plain)  # an untrained net is far from equivariant
+    pick_p, place_p, _, _ = loaded.heatmaps(batch)
+    assert torch.allclose(pick_p.flatten(1).sum(1), torch.ones(3), atol=1e-4)
+    loaded.config.test_time_augmentation = "sideways"
+    with pytest.raises(ValueError, match="test_time_augmentation must be one of"):
+        loaded.select_action(batch)
 
 
 def test_offset_ablation_keeps_the_masks_and_drops_the_encoders(tmp_path):

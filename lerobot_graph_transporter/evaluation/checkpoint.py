@@ -35,12 +35,14 @@ def evaluate_checkpoint(
     progress: bool = True,
     spent: Callable[[str, float], None] | None = None,
     inference_masks: str | None = None,
+    test_time_augmentation: str | None = None,
 ) -> dict[str, dict]:
     """``{object: {e_pick, e_place, n_frames, success_rate, n_tasks, ...}}`` for rope and ring.
 
     ``imitation_cache`` is a JSON file and ``eval_dir / <object>`` lerobot-eval's output folder;
     what exists is reused. ``spent(stage, seconds)`` is told the time of each part that ran.
-    ``inference_masks`` overrides the checkpoint's setting in both measurements (None keeps it).
+    ``inference_masks`` and ``test_time_augmentation`` override the checkpoint's settings in both
+    measurements (None keeps them).
     """
     if eval_episodes < 1:
         raise ValueError(f"eval_episodes must be >= 1, got {eval_episodes}")
@@ -51,13 +53,20 @@ def evaluate_checkpoint(
         t0 = time.perf_counter()
         errors = evaluate_imitation(
             checkpoint, dataset_root, repo_id, split, device=device, progress=progress,
-            inference_masks=inference_masks,
+            inference_masks=inference_masks, test_time_augmentation=test_time_augmentation,
         )
         imitation_cache.parent.mkdir(parents=True, exist_ok=True)
         imitation_cache.write_text(json.dumps(errors, indent=2))
         if spent:
             spent("imitation", time.perf_counter() - t0)
     measured = {obj: dict(values) for obj, values in errors.items()}
+    overrides = {
+        name: value
+        for name, value in (
+            ("inference_masks", inference_masks), ("test_time_augmentation", test_time_augmentation)
+        )
+        if value is not None
+    }
     for obj, task in ENV_TASKS.items():
         out = eval_dir / obj
         done = (out / "eval_info.json").exists()
@@ -73,7 +82,7 @@ def evaluate_checkpoint(
             batch_size=eval_batch_size,
             device=device,
             echo=progress,
-            policy_overrides=None if inference_masks is None else {"inference_masks": inference_masks},
+            policy_overrides=overrides or None,
         )
         if summary["n_tasks"] != eval_episodes:
             raise ValueError(

@@ -23,6 +23,7 @@ def _cmd_imitation(args: argparse.Namespace) -> int:
         args.batch_size,
         args.device,
         inference_masks=args.inference_masks,
+        test_time_augmentation=args.test_time_augmentation,
     )
     print(f"| object | e_pick | e_place | frames ({args.split}) |\n|---|---|---|---|")
     for obj, e in errors.items():
@@ -36,8 +37,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from lerobot_graph_transporter.evaluation.checkpoint import evaluate_checkpoint
     from lerobot_graph_transporter.evaluation.metrics import wilson_interval
 
-    # Another mask setting is another measurement: its own cache files, never the checkpoint's.
+    # Another inference setting is another measurement: its own cache files, never the checkpoint's.
     suffix = "" if args.inference_masks is None else f"_masks_{args.inference_masks}"
+    if args.test_time_augmentation is not None:
+        suffix += f"_tta_{args.test_time_augmentation}"
     measured = evaluate_checkpoint(
         args.policy_path,
         args.dataset_root,
@@ -50,6 +53,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         split=args.split,
         device=args.device,
         inference_masks=args.inference_masks,
+        test_time_augmentation=args.test_time_augmentation,
     )
     lines = [
         "| object | e_pick | e_place | success | 95 % CI | tasks | mean actions (successful) |",
@@ -67,7 +71,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     summary = args.output_dir / f"summary{suffix}.json"
     summary.write_text(json.dumps(
         {"policy_path": str(args.policy_path), "seed": args.seed, "eval_batch_size": args.eval_batch_size,
-         "inference_masks": args.inference_masks, **measured}, indent=2))
+         "inference_masks": args.inference_masks, "test_time_augmentation": args.test_time_augmentation,
+         **measured}, indent=2))
     print(f"written to {summary}")
     return 0
 
@@ -150,6 +155,7 @@ def _reproduce(args: argparse.Namespace, preset_name: str) -> int:
     reproduce(
         output_dir, preset, preset_name, results_dir, device=args.device, models=models,
         inference_mask_rows=tuple(dict.fromkeys(args.inference_masks_rows)),
+        test_time_augmentation_rows=tuple(dict.fromkeys(args.test_time_augmentation_rows)),
     )
     print(f"results written to {results_dir / 'results.md'} and {results_dir / 'results.json'}")
     return 0
@@ -201,7 +207,7 @@ def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
         help="also train and evaluate the model on the simulator's bead positions (a diagnostic "
         "upper bound for the keypoint detector; not in the paper)",
     )
-    from lerobot_graph_transporter.evaluation.results import INFERENCE_MASK_ROWS
+    from lerobot_graph_transporter.evaluation.results import INFERENCE_MASK_ROWS, TEST_TIME_AUGMENTATION_ROWS
 
     p.add_argument(
         "--inference-masks-rows", nargs="*", default=["pick_only"], choices=sorted(INFERENCE_MASK_ROWS),
@@ -209,6 +215,13 @@ def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
         help="also evaluate the trained Graph-Transporter acting with these --policy.inference_masks "
         "settings, each its own results row (no retraining): pick_only leaves the goal mask out, none "
         "both masks (docs/benchmarks.md section 3); the flag with no setting adds no such row",
+    )
+    p.add_argument(
+        "--test-time-augmentation-rows", nargs="*", default=[], choices=sorted(TEST_TIME_AUGMENTATION_ROWS),
+        metavar="SETTING",
+        help="also evaluate every row above with these --policy.test_time_augmentation settings, each "
+        "its own row (no retraining; about 2.5x the evaluation time per row for dihedral): dihedral "
+        "averages the maps over 8 turns and mirror images, rotations over 4 turns (default: no such row)",
     )
 
 
@@ -227,12 +240,21 @@ def _add_dataset_arguments(p: argparse.ArgumentParser) -> None:
 
 def _add_inference_arguments(p: argparse.ArgumentParser) -> None:
     """Inference-time settings that replace the checkpoint's (imitation and evaluate)."""
-    from lerobot_graph_transporter.configuration_graph_transporter import INFERENCE_MASKS
+    from lerobot_graph_transporter.configuration_graph_transporter import (
+        INFERENCE_MASKS,
+        TEST_TIME_AUGMENTATIONS,
+    )
 
     p.add_argument(
         "--policy.inference_masks", dest="inference_masks", default=None, choices=INFERENCE_MASKS,
         help="masks the trained model applies when it acts (default: the checkpoint's setting); "
         "pick_only leaves the goal mask M_g out, none both (docs/benchmarks.md section 3)",
+    )
+    p.add_argument(
+        "--policy.test_time_augmentation", dest="test_time_augmentation", default=None,
+        choices=TEST_TIME_AUGMENTATIONS,
+        help="average the pick and place maps over the images turned by quarter turns (rotations, 4 "
+        "forward passes per action) and also mirrored (dihedral, 8); default: the checkpoint's setting",
     )
 
 

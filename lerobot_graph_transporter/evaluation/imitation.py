@@ -12,10 +12,16 @@ from lerobot_graph_transporter.demonstrations.generate import VIDEO_BACKEND, loa
 from lerobot_graph_transporter.evaluation.metrics import imitation_error
 
 
-def load_policy(path: str | Path, device: str = "cpu", inference_masks: str | None = None):
+def load_policy(
+    path: str | Path,
+    device: str = "cpu",
+    inference_masks: str | None = None,
+    test_time_augmentation: str | None = None,
+):
     """A checkpoint folder (``.../pretrained_model``) or a Hub repo id, with its pre- and
     postprocessor (the latter turns the policy's output into env actions). ``inference_masks``
-    replaces the checkpoint's setting (see ``GraphTransporterConfig``); None keeps it."""
+    and ``test_time_augmentation`` replace the checkpoint's settings (see
+    ``GraphTransporterConfig``); None keeps them."""
     from lerobot.policies.factory import make_pre_post_processors
 
     from lerobot_graph_transporter.modeling_graph_transporter import GraphTransporterPolicy
@@ -25,6 +31,9 @@ def load_policy(path: str | Path, device: str = "cpu", inference_masks: str | No
     if inference_masks is not None:
         policy.config.inference_masks = inference_masks
         policy.config.validate_inference_masks()
+    if test_time_augmentation is not None:
+        policy.config.test_time_augmentation = test_time_augmentation
+        policy.config.validate_test_time_augmentation()
     policy.to(device).eval()
     preprocessor, postprocessor = make_pre_post_processors(
         policy.config,
@@ -44,6 +53,7 @@ def evaluate_imitation(
     device: str = "cpu",
     progress: bool = True,
     inference_masks: str | None = None,
+    test_time_augmentation: str | None = None,
 ) -> dict[str, dict[str, float]]:
     """``{object: {"e_pick", "e_place", "n_frames"}}`` over every frame of the split."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -53,7 +63,7 @@ def evaluate_imitation(
     episode_object = {e["episode_index"]: e["object"] for e in sidecar["episodes"] if e["split"] == split}
     if not episode_object:
         raise ValueError(f"{root} has no episodes in split {split!r}")
-    policy, preprocessor, _ = load_policy(policy_path, device, inference_masks)
+    policy, preprocessor, _ = load_policy(policy_path, device, inference_masks, test_time_augmentation)
     dataset = LeRobotDataset(
         repo_id, root=root, episodes=sorted(episode_object), video_backend=VIDEO_BACKEND
     )

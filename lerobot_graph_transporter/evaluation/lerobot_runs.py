@@ -134,8 +134,8 @@ def train_side_by_side(runs: Mapping[str, Mapping[str, Any]], jobs: int) -> dict
     cores shared out evenly.
 
     Why: with batch 8 the convolutions keep two cores only partly busy, so on a small CPU two
-    one-thread trainings side by side can finish before the same two one after the other
-    (estimated, not yet timed on one machine: docs/benchmarks.md section 3). Runs already
+    one-thread trainings side by side finish before the same two one after the other (21 %
+    sooner on 2 cores, ``scripts/benchmark_train_jobs.py``, docs/benchmarks.md section 3). Runs already
     trained to their steps take no share of the cores. Every run is resumable, so a failure in
     one stops nothing else; the first failure is raised once all have ended."""
     if jobs < 1:

@@ -27,6 +27,7 @@ from lerobot_graph_transporter.evaluation import figures, lerobot_runs
 from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED, evaluate_checkpoint
 from lerobot_graph_transporter.evaluation.results import (
     INFERENCE_MASK_ROWS,
+    TEST_TIME_AUGMENTATION_ROWS,
     read_notes,
     results_markdown,
     write_results,
@@ -119,10 +120,17 @@ def reproduce(
     models: tuple[str, ...] = ("graph_transporter", "baseline"),
     progress: bool = True,
     inference_mask_rows: tuple[str, ...] = (),
+    test_time_augmentation_rows: tuple[str, ...] = (),
 ) -> dict:
     unknown = [s for s in inference_mask_rows if s not in INFERENCE_MASK_ROWS]
     if unknown:
         raise ValueError(f"unknown inference_masks rows {unknown}; choose from {sorted(INFERENCE_MASK_ROWS)}")
+    unknown = [s for s in test_time_augmentation_rows if s not in TEST_TIME_AUGMENTATION_ROWS]
+    if unknown:
+        raise ValueError(
+            f"unknown test_time_augmentation rows {unknown}; "
+            f"choose from {sorted(TEST_TIME_AUGMENTATION_ROWS)}"
+        )
     if inference_mask_rows and "graph_transporter" not in models:
         raise ValueError("inference_masks rows re-evaluate the trained Graph-Transporter: train it too")
     output_dir = Path(output_dir)
@@ -187,13 +195,23 @@ def reproduce(
     checkpoints.update(lerobot_runs.train_side_by_side(runs, jobs=preset.train_jobs))
     if pending:
         times.add(f"train {' + '.join(pending)}", time.perf_counter() - t0)
-    # (results key, checkpoint, inference_masks override): every trained model as trained, then
-    # the Graph-Transporter once per extra setting, kept under its own key and folders.
-    evaluations = [(m, checkpoints[m], None) for m in models]
+    # (results key, checkpoint, inference_masks override, test_time_augmentation override): every
+    # trained model as trained, the Graph-Transporter once per extra mask setting, then each of
+    # those rows once per test-time augmentation, each kept under its own key and folders.
+    evaluations = [(m, checkpoints[m], None, None) for m in models]
     graph = checkpoints.get("graph_transporter")
-    evaluations += [(INFERENCE_MASK_ROWS[s], graph, s) for s in inference_mask_rows]
-    for key, checkpoint, masks in evaluations:
-        setting = "" if masks is None else f" with inference_masks={masks}"
+    evaluations += [(INFERENCE_MASK_ROWS[s], graph, s, None) for s in inference_mask_rows]
+    evaluations += [
+        (f"{key}{TEST_TIME_AUGMENTATION_ROWS[tta][0]}", checkpoint, masks, tta)
+        for key, checkpoint, masks, _ in list(evaluations)
+        for tta in test_time_augmentation_rows
+    ]
+    for key, checkpoint, masks, tta in evaluations:
+        setting = "".join(
+            f" with {name}={value}"
+            for name, value in (("inference_masks", masks), ("test_time_augmentation", tta))
+            if value is not None
+        )
         print(
             f"[3/4] {key}: imitation error on the test split, lerobot-eval on "
             f"{preset.eval_episodes} held-out tasks per object{setting}",
@@ -212,6 +230,7 @@ def reproduce(
             progress=progress,
             spent=times.add,
             inference_masks=masks,
+            test_time_augmentation=tta,
         )
 
     print("[4/4] results and figures", flush=True)

@@ -13,7 +13,19 @@ INFERENCE_MASK_ROWS = {
 }
 """``inference_masks`` setting -> results key of the Graph-Transporter checkpoint evaluated with it
 (the same trained model acting without the goal mask, or without both; docs/benchmarks.md §3)."""
-MODELS = ("graph_transporter", *INFERENCE_MASK_ROWS.values(), "baseline", "ground_truth_keypoints")
+TEST_TIME_AUGMENTATION_ROWS = {
+    "rotations": ("_tta_rotations", "test-time augmentation over 4 turns (`rotations`)"),
+    "dihedral": ("_tta_dihedral", "test-time augmentation over 8 turns and mirrors (`dihedral`)"),
+}
+"""``test_time_augmentation`` setting -> (suffix of the results key, title addition) of a row that
+re-evaluates a trained model with it (the same weights; docs/benchmarks.md section 3)."""
+_BASE_MODELS = ("graph_transporter", *INFERENCE_MASK_ROWS.values(), "baseline", "ground_truth_keypoints")
+MODELS = tuple(
+    f"{model}{suffix}"
+    for model in _BASE_MODELS
+    for suffix in ("", *(s for s, _ in TEST_TIME_AUGMENTATION_ROWS.values()))
+)
+"""Every results key in table order: each model, then its test-time-augmentation rows."""
 OBJECTS = ("rope", "ring")
 MODEL_TITLES = {
     "graph_transporter": "Graph-Transporter",
@@ -22,6 +34,13 @@ MODEL_TITLES = {
     "baseline": "Transporter without graph",
     "ground_truth_keypoints": "Graph-Transporter, simulator keypoints (diagnostic)",
 }
+MODEL_TITLES.update(
+    {
+        f"{model}{suffix}": f"{MODEL_TITLES[model]}, {title}"
+        for model in _BASE_MODELS
+        for suffix, title in TEST_TIME_AUGMENTATION_ROWS.values()
+    }
+)
 NOTES_FILE = "results_notes.md"
 """Optional file beside results.md whose text becomes its "Notes" section."""
 NOTES_HEADING, FIGURES_HEADING = "## Notes", "## Figures"
@@ -43,6 +62,8 @@ PAPER = {
     # Not in the paper either: its trained model run with fewer masks (no retraining).
     **{key: {"rope": dict(_NO_PAPER), "ring": dict(_NO_PAPER)} for key in INFERENCE_MASK_ROWS.values()},
 }
+# Nor test-time augmentation: a row with it has no paper figures of its own.
+PAPER.update({key: {"rope": dict(_NO_PAPER), "ring": dict(_NO_PAPER)} for key in MODELS if key not in PAPER})
 
 
 def results_json(ours: dict) -> dict:

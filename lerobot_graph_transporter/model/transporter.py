@@ -7,6 +7,8 @@ map peaks at the crop centre: a crop of size ``k`` around pixel ``(r, c)`` cover
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -14,6 +16,14 @@ from torch import Tensor, nn
 from .fcn import FCN
 from .graph import GraphEncoder
 from .keypoints import gaussian_mask, pixels_to_keypoints
+from .symmetry import (
+    SYMMETRIES,
+    Symmetry,
+    invert_images,
+    transform_images,
+    transform_pixels,
+    transform_points,
+)
 
 __all__ = [
     "GraphTransporterNet",
@@ -260,14 +270,43 @@ class GraphTransporterNet(nn.Module):
         kp_goal: Tensor | None,
         pick_mask: bool = True,
         place_mask: bool = True,
+        symmetries: Sequence[Symmetry] = SYMMETRIES["none"],
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """Greedy inference: argmax pick, then place given that pick (FCNs run once).
 
         ``pick_mask`` / ``place_mask`` False leave M_t / M_g out (a model trained with them).
+        With more than the identity in ``symmetries`` (``model.symmetry``), the images and
+        keypoints are transformed by each, all views go through the FCNs as one batch, and the
+        pick and place probabilities, turned back, are averaged before each argmax; the maps
+        returned are then log-probabilities.
         Returns (pick_rc, place_rc) as (B, 2) long (row, col) and the two (B, H, W) logit maps.
         """
-        pick_map, query, key = self.feature_maps(current, goal)
-        pick = self.pick_logits(pick_map, kp_current, masked=pick_mask)
+        if tuple(symmetries) == SYMMETRIES["none"]:
+            pick_map, query, key = self.feature_maps(current, goal)
+            pick = self.pick_logits(pick_map, kp_current, masked=pick_mask)
+            pick_rc = argmax_rc(pick)
+            place = self.place_logits(query, key, pick_rc, kp_current, kp_goal, masked=place_mask)
+            return pick_rc, argmax_rc(place), pick, place
+
+        views = len(symmetries)
+        size = current.shape[-1]
+
+        def stacked(x: Tensor | None, transform) -> Tensor | None:
+            return None if x is None else torch.cat([transform(x, s) for s in symmetries])
+
+        def mean_probability(logits: Tensor) -> Tensor:
+            probs = F.softmax(logits.flatten(1), dim=1).view_as(logits).chunk(views)
+            return torch.stack([invert_images(p, s) for p, s in zip(probs, symmetries, strict=True)]).mean(0)
+
+        kp_current_v = stacked(kp_current, transform_points)
+        kp_goal_v = stacked(kp_goal, transform_points)
+        pick_map, query, key = self.feature_maps(
+            stacked(current, transform_images), stacked(goal, transform_images)
+        )
+        pick = mean_probability(self.pick_logits(pick_map, kp_current_v, masked=pick_mask))
         pick_rc = argmax_rc(pick)
-        place = self.place_logits(query, key, pick_rc, kp_current, kp_goal, masked=place_mask)
-        return pick_rc, argmax_rc(place), pick, place
+        pick_rc_v = torch.cat([transform_pixels(pick_rc, size, s) for s in symmetries])
+        place = mean_probability(
+            self.place_logits(query, key, pick_rc_v, kp_current_v, kp_goal_v, masked=place_mask)
+        )
+        return pick_rc, argmax_rc(place), pick.log(), place.log()
