@@ -484,3 +484,15 @@ def test_side_by_side_gives_runs_already_done_no_share_of_the_cores(monkeypatch,
     lerobot_runs.train_side_by_side(runs, jobs=2)
     assert sorted(name for name, _ in calls) == ["baseline", "graph_transporter"]
     assert {k["threads"] for _, k in calls} == {max(1, (os.cpu_count() or 1) // 2)}
+
+
+def test_success_vs_actions_draws_one_panel_per_object_and_skips_rows_without_episodes(tmp_path):
+    pytest.importorskip("matplotlib")
+    from lerobot_graph_transporter.evaluation.figures import success_vs_actions
+
+    row = {"episode_actions": [3, 20, 5], "episode_successes": [True, False, True]}
+    ours = {"graph_transporter": {"rope": row, "ring": row}, "baseline_tta_dihedral": {"rope": row}}
+    out = success_vs_actions(ours, tmp_path / "s.png")
+    assert out == tmp_path / "s.png" and out.stat().st_size > 1000
+    assert success_vs_actions({"baseline": {"rope": {"success_rate": 0.5}}}, tmp_path / "n.png") is None
+    assert not (tmp_path / "n.png").exists()

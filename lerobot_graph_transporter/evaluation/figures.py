@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from lerobot_graph_transporter.evaluation import lerobot_runs
-from lerobot_graph_transporter.evaluation.results import MODEL_TITLES
+from lerobot_graph_transporter.evaluation.results import MODEL_TITLES, OBJECTS
 
 
 def _plt():
@@ -45,26 +45,31 @@ def learning_curves(train_logs: dict[str, Path], out: Path) -> Path | None:
 
 
 def success_vs_actions(ours: dict, out: Path, max_actions: int = 20) -> Path | None:
-    """Share of tasks solved within k actions, for k = 1..20 (cumulative)."""
+    """Share of tasks solved within k actions, for k = 1..20 (cumulative): one panel per object,
+    one colour per model, the legend below (row titles are long)."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    drawn = False
+    objects = [obj for obj in OBJECTS if any("episode_actions" in r.get(obj, {}) for r in ours.values())]
+    if not objects:
+        return None
+    models = [m for m in ours if any("episode_actions" in ours[m].get(obj, {}) for obj in objects)]
+    fig, axes = plt.subplots(
+        1, len(objects), figsize=(10, 3.2 + 0.2 * len(models)), sharey=True, layout="constrained",
+        squeeze=False,
+    )
     ks = np.arange(1, max_actions + 1)
-    for model, per_object in ours.items():
-        for obj, r in per_object.items():
+    for ax, obj in zip(axes[0], objects, strict=True):
+        for i, model in enumerate(models):
+            r = ours[model].get(obj, {})
             if "episode_actions" not in r:
                 continue
             actions = np.asarray(r["episode_actions"])
             ok = np.asarray(r["episode_successes"], dtype=bool)
             curve = [(ok & (actions <= k)).mean() for k in ks]
-            ax.plot(ks, curve, label=f"{MODEL_TITLES.get(model, model)}, {obj}")
-            drawn = True
-    if not drawn:
-        plt.close(fig)
-        return None
-    ax.set(xlabel="actions", ylabel="success rate", title="Success within k actions", ylim=(0, 1))
-    ax.legend(fontsize=7)
-    fig.tight_layout()
+            ax.plot(ks, curve, color=f"C{i % 10}", label=MODEL_TITLES.get(model, model))
+        ax.set(xlabel="actions", title=f"{obj}: success within k actions", ylim=(0, 1))
+    axes[0][0].set_ylabel("success rate")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", fontsize=7, ncol=1)
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
