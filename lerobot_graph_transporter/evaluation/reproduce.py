@@ -7,7 +7,8 @@ Steps (each skipped when its output exists, so an interrupted run resumes):
    steps, batch and seed;
 3. imitation error of each on the test split and success on held-out tasks with
    ``lerobot-eval`` (``evaluation.checkpoint``); the trained Graph-Transporter once more for each
-   ``inference_masks`` setting asked for (the same weights acting with fewer masks);
+   ``inference_masks`` setting asked for (the same weights acting with fewer masks), and each of
+   those rows once more per ``test_time_augmentation`` setting asked for;
 4. ``results.md`` / ``results.json`` and figures.
 """
 
@@ -207,11 +208,12 @@ def reproduce(
         for tta in test_time_augmentation_rows
     ]
     for key, checkpoint, masks, tta in evaluations:
-        setting = "".join(
-            f" with {name}={value}"
+        overrides = [
+            f"{name}={value}"
             for name, value in (("inference_masks", masks), ("test_time_augmentation", tta))
             if value is not None
-        )
+        ]
+        setting = f" with {', '.join(overrides)}" if overrides else ""
         print(
             f"[3/4] {key}: imitation error on the test split, lerobot-eval on "
             f"{preset.eval_episodes} held-out tasks per object{setting}",

@@ -3,9 +3,10 @@
 The task looks the same under any rotation or mirror image of the table (goals are drawn at
 random rotations, the physics has no preferred direction or handedness), but a trained FCN is
 not exactly equivariant: its maps for a turned image, turned back, differ from its maps for the
-image. Averaging them over the square's eight symmetries (``test_time_augmentation``) removes
-that part of the error. Quarter turns and mirrors permute pixels exactly, so nothing is
-interpolated.
+image. Averaging them over the square's eight symmetries (``test_time_augmentation``) makes the
+prediction exactly equivariant; what that is worth is measured in docs/benchmarks.md section 3
+(it helped one of three trained rows). Quarter turns and mirrors permute pixels exactly, so
+nothing is interpolated.
 
 A symmetry is ``(quarter_turns, mirrored)``: mirror the columns first, then ``torch.rot90``
 ``quarter_turns`` times over the last two axes. Points are in the keypoints' ``[-1, 1]`` frame
