@@ -9,9 +9,11 @@ from lerobot.configs.types import FeatureType
 from lerobot.optim import AdamConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 
+from lerobot_graph_transporter.model.symmetry import SYMMETRIES
+
 KEYPOINT_SOURCES = ("learned", "ground_truth")
 INFERENCE_MASKS = ("as_trained", "pick_only", "none")
-TEST_TIME_AUGMENTATIONS = ("none", "rotations", "dihedral")
+TEST_TIME_AUGMENTATIONS = tuple(SYMMETRIES)
 
 
 @PreTrainedConfig.register_subclass("graph_transporter")

@@ -487,7 +487,6 @@ def test_side_by_side_gives_runs_already_done_no_share_of_the_cores(monkeypatch,
 
 
 def test_success_vs_actions_draws_one_panel_per_object_and_skips_rows_without_episodes(tmp_path):
-    pytest.importorskip("matplotlib")
     from lerobot_graph_transporter.evaluation.figures import success_vs_actions
 
     row = {"episode_actions": [3, 20, 5], "episode_successes": [True, False, True]}

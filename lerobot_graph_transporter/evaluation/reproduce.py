@@ -29,6 +29,7 @@ from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED, evaluate_
 from lerobot_graph_transporter.evaluation.results import (
     INFERENCE_MASK_ROWS,
     TEST_TIME_AUGMENTATION_ROWS,
+    augmented_key,
     read_notes,
     results_markdown,
     write_results,
@@ -203,7 +204,7 @@ def reproduce(
     graph = checkpoints.get("graph_transporter")
     evaluations += [(INFERENCE_MASK_ROWS[s], graph, s, None) for s in inference_mask_rows]
     evaluations += [
-        (f"{key}{TEST_TIME_AUGMENTATION_ROWS[tta][0]}", checkpoint, masks, tta)
+        (augmented_key(key, tta), checkpoint, masks, tta)
         for key, checkpoint, masks, _ in list(evaluations)
         for tta in test_time_augmentation_rows
     ]

@@ -14,16 +14,23 @@ INFERENCE_MASK_ROWS = {
 """``inference_masks`` setting -> results key of the Graph-Transporter checkpoint evaluated with it
 (the same trained model acting without the goal mask, or without both; docs/benchmarks.md §3)."""
 TEST_TIME_AUGMENTATION_ROWS = {
-    "rotations": ("_tta_rotations", "test-time augmentation over 4 turns (`rotations`)"),
-    "dihedral": ("_tta_dihedral", "test-time augmentation over 8 turns and mirrors (`dihedral`)"),
+    "rotations": "test-time augmentation over 4 turns (`rotations`)",
+    "dihedral": "test-time augmentation over 8 turns and mirrors (`dihedral`)",
 }
-"""``test_time_augmentation`` setting -> (suffix of the results key, title addition) of a row that
-re-evaluates a trained model with it (the same weights; docs/benchmarks.md section 3)."""
+"""``test_time_augmentation`` setting -> title addition of a row that re-evaluates a trained model
+with it (the same weights; docs/benchmarks.md section 3); its key is ``augmented_key``'s."""
+
+
+def augmented_key(key: str, setting: str) -> str:
+    """Results key of row ``key`` re-evaluated with test-time augmentation ``setting``."""
+    return f"{key}_tta_{setting}"
+
+
 _BASE_MODELS = ("graph_transporter", *INFERENCE_MASK_ROWS.values(), "baseline", "ground_truth_keypoints")
 MODELS = tuple(
-    f"{model}{suffix}"
+    key
     for model in _BASE_MODELS
-    for suffix in ("", *(s for s, _ in TEST_TIME_AUGMENTATION_ROWS.values()))
+    for key in (model, *(augmented_key(model, s) for s in TEST_TIME_AUGMENTATION_ROWS))
 )
 """Every results key in table order: each model, then its test-time-augmentation rows."""
 OBJECTS = ("rope", "ring")
@@ -36,9 +43,9 @@ MODEL_TITLES = {
 }
 MODEL_TITLES.update(
     {
-        f"{model}{suffix}": f"{MODEL_TITLES[model]}, {title}"
+        augmented_key(model, setting): f"{MODEL_TITLES[model]}, {title}"
         for model in _BASE_MODELS
-        for suffix, title in TEST_TIME_AUGMENTATION_ROWS.values()
+        for setting, title in TEST_TIME_AUGMENTATION_ROWS.items()
     }
 )
 NOTES_FILE = "results_notes.md"
@@ -59,10 +66,8 @@ PAPER = {
     # Not in the paper: the same model with the simulator's bead positions as keypoints, an upper
     # bound that separates the keypoint detector's share of the error from the rest.
     "ground_truth_keypoints": {"rope": dict(_NO_PAPER), "ring": dict(_NO_PAPER)},
-    # Not in the paper either: its trained model run with fewer masks (no retraining).
-    **{key: {"rope": dict(_NO_PAPER), "ring": dict(_NO_PAPER)} for key in INFERENCE_MASK_ROWS.values()},
 }
-# Nor test-time augmentation: a row with it has no paper figures of its own.
+# Nor are the rows of its trained model acting with fewer masks or with test-time augmentation.
 PAPER.update({key: {"rope": dict(_NO_PAPER), "ring": dict(_NO_PAPER)} for key in MODELS if key not in PAPER})
 
 
