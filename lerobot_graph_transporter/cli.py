@@ -46,7 +46,10 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
         "visits (episodes kept whether solved or not), instead of the oracle's own demonstrations. "
         "Combine with the demonstrations by `graph-transporter merge` and fine-tune on both",
     )
-    from lerobot_graph_transporter.configuration_graph_transporter import INFERENCE_MASKS
+    from lerobot_graph_transporter.configuration_graph_transporter import (
+        INFERENCE_MASKS,
+        TEST_TIME_AUGMENTATIONS,
+    )
 
     p.add_argument(
         "--policy.inference_masks",
@@ -54,6 +57,14 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
         default=None,
         choices=INFERENCE_MASKS,
         help="with --policy.path: the masks the checkpoint acts with (default: its own setting)",
+    )
+    p.add_argument(
+        "--policy.test_time_augmentation",
+        dest="test_time_augmentation",
+        default=None,
+        choices=TEST_TIME_AUGMENTATIONS,
+        help="with --policy.path: the views the checkpoint averages when it acts (default: its own "
+        "setting; docs/design.md). The rollouts run on the CPU, so dihedral costs about 5x per action",
     )
     p.add_argument(
         "--oracle-share",
@@ -79,6 +90,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         behaviour_policy=None if args.policy_path is None else str(args.policy_path),
         inference_masks=args.inference_masks,
         oracle_share=args.oracle_share,
+        test_time_augmentation=args.test_time_augmentation,
     )
     _check_repo_id(args.repo_id)
     report = generate(

@@ -129,3 +129,31 @@ def test_bad_dagger_settings_are_refused(tmp_path, checkpoint, capsys):
     assert not root.exists()
     assert cli_main([*argv, "--oracle-share", "0.5"]) == 2
     assert "need --policy.path" in capsys.readouterr().err
+
+
+def test_rollouts_can_act_with_test_time_augmentation(checkpoint, tmp_path):
+    """The flag reaches the acting policy: the recorded states are those a dihedral actor visits."""
+    from gym_deformable.env import DeformableEnv
+
+    root = tmp_path / "tta"
+    argv = ["generate", "--root", str(root), "--repo-id", TINY_REPO_ID, "--tasks-per-object", "1"]
+    argv += ["--objects", "rope", "--val-fraction", "0", "--test-fraction", "0", "--seed", "9"]
+    argv += ["--policy.path", checkpoint, "--policy.test_time_augmentation", "dihedral", "--no-progress"]
+    assert cli_main(argv) == 0
+    sidecar, ds = load_sidecar(root), _load(root)
+    assert sidecar["plan"]["test_time_augmentation"] == "dihedral"
+    (episode,) = sidecar["episodes"]
+    actor = PolicyActor(checkpoint, test_time_augmentation="dihedral")
+    assert actor.policy.config.test_time_augmentation == "dihedral"
+    env = DeformableEnv(object="rope")
+    obs, _ = env.reset(seed=episode["seed"])
+    actor.reset()
+    for i in range(episode["n_actions"]):
+        recorded = (ds[i]["observation.images.top"].permute(1, 2, 0).numpy() * 255).round()
+        assert np.array_equal(obs["pixels"]["top"], recorded.astype(np.uint8)), f"frame {i}"
+        obs, *_ = env.step(actor(obs))
+    env.close()
+    with pytest.raises(ValueError, match="need --policy.path"):
+        GenerationPlan(test_time_augmentation="dihedral")
+    with pytest.raises(ValueError, match="test_time_augmentation must be one of"):
+        GenerationPlan(behaviour_policy=checkpoint, test_time_augmentation="octagonal")

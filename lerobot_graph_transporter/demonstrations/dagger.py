@@ -19,10 +19,18 @@ class PolicyActor:
     """obs dict of ``gym_deformable`` -> env action, through LeRobot's observation conversion
     and the checkpoint's own pre- and postprocessor (as ``lerobot-eval`` runs it, batch 1)."""
 
-    def __init__(self, path: str, inference_masks: str | None = None, device: str = "cpu") -> None:
+    def __init__(
+        self,
+        path: str,
+        inference_masks: str | None = None,
+        device: str = "cpu",
+        test_time_augmentation: str | None = None,
+    ) -> None:
         from lerobot_graph_transporter.evaluation.imitation import load_policy
 
-        self.policy, self.preprocessor, self.postprocessor = load_policy(path, device, inference_masks)
+        self.policy, self.preprocessor, self.postprocessor = load_policy(
+            path, device, inference_masks, test_time_augmentation
+        )
 
     def reset(self) -> None:
         self.policy.reset()
@@ -49,14 +57,19 @@ class Behaviour:
     policy_path: str
     inference_masks: str | None = None
     oracle_share: float = 0.0
+    test_time_augmentation: str | None = None
 
 
-_ACTORS: dict[tuple[str, str | None], PolicyActor] = {}
+_ACTORS: dict[tuple[str, str | None, str | None], PolicyActor] = {}
 
 
 def actor_for(behaviour: Behaviour) -> PolicyActor:
     """One loaded checkpoint per process and setting: loading costs seconds, a task far less."""
-    key = (behaviour.policy_path, behaviour.inference_masks)
+    key = (behaviour.policy_path, behaviour.inference_masks, behaviour.test_time_augmentation)
     if key not in _ACTORS:
-        _ACTORS[key] = PolicyActor(behaviour.policy_path, behaviour.inference_masks)
+        _ACTORS[key] = PolicyActor(
+            behaviour.policy_path,
+            behaviour.inference_masks,
+            test_time_augmentation=behaviour.test_time_augmentation,
+        )
     return _ACTORS[key]

@@ -36,7 +36,8 @@ class GenerationPlan:
     visited state labelled with the oracle's action (DAgger's data aggregation): the states a
     trained policy reaches after its own mistakes, which oracle demonstrations never show.
     ``oracle_share`` is the chance that a step executes the oracle's action instead (DAgger's
-    beta); ``inference_masks`` overrides the checkpoint's setting while it acts."""
+    beta); ``inference_masks`` and ``test_time_augmentation`` override the checkpoint's settings
+    while it acts."""
 
     tasks_per_object: int = 500
     objects: tuple[str, ...] = OBJECTS
@@ -47,6 +48,7 @@ class GenerationPlan:
     behaviour_policy: str | None = None
     inference_masks: str | None = None
     oracle_share: float = 0.0
+    test_time_augmentation: str | None = None
 
     def __post_init__(self) -> None:
         if self.tasks_per_object < 1:
@@ -65,20 +67,37 @@ class GenerationPlan:
             raise ValueError(f"max_actions must be >= 1, got {self.max_actions}")
         if not 0.0 <= self.oracle_share <= 1.0:
             raise ValueError(f"--oracle-share must be in [0, 1], got {self.oracle_share}")
-        if self.behaviour_policy is None and (self.inference_masks is not None or self.oracle_share):
-            raise ValueError("--policy.inference_masks and --oracle-share need --policy.path")
-        if self.inference_masks is not None:
-            from lerobot_graph_transporter.configuration_graph_transporter import INFERENCE_MASKS
+        overrides = {
+            "inference_masks": self.inference_masks,
+            "test_time_augmentation": self.test_time_augmentation,
+        }
+        if self.behaviour_policy is None and (
+            any(v is not None for v in overrides.values()) or self.oracle_share
+        ):
+            raise ValueError(
+                "--policy.inference_masks, --policy.test_time_augmentation and --oracle-share "
+                "need --policy.path"
+            )
+        if all(v is None for v in overrides.values()):
+            return
+        from lerobot_graph_transporter.configuration_graph_transporter import (  # imports lerobot: lazily
+            INFERENCE_MASKS,
+            TEST_TIME_AUGMENTATIONS,
+        )
 
-            if self.inference_masks not in INFERENCE_MASKS:
-                raise ValueError(
-                    f"--policy.inference_masks must be one of {INFERENCE_MASKS}, got {self.inference_masks!r}"
-                )
+        for name, allowed in (
+            ("inference_masks", INFERENCE_MASKS),
+            ("test_time_augmentation", TEST_TIME_AUGMENTATIONS),
+        ):
+            if overrides[name] is not None and overrides[name] not in allowed:
+                raise ValueError(f"--policy.{name} must be one of {allowed}, got {overrides[name]!r}")
 
     def behaviour(self) -> Behaviour | None:
         if self.behaviour_policy is None:
             return None
-        return Behaviour(self.behaviour_policy, self.inference_masks, self.oracle_share)
+        return Behaviour(
+            self.behaviour_policy, self.inference_masks, self.oracle_share, self.test_time_augmentation
+        )
 
     @property
     def n_tasks(self) -> int:
