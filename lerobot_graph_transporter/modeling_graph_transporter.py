@@ -106,6 +106,13 @@ class GraphTransporterPolicy(PreTrainedPolicy):
                 self.load_detector(config.detector_path)
             if not config.train_detector:
                 self.detector.requires_grad_(False)
+        if config.se2_augmentation:
+            # The augmentation's own random stream (seed, draws so far), saved with the weights:
+            # a resumed run goes on drawing what an uninterrupted one would, where torch's global
+            # RNG, though LeRobot restores it, is drawn from again when the data loader restarts.
+            # Drawn last, so the weights start as they would without it.
+            seed = int(torch.randint(0, 2**62, (), dtype=torch.int64))
+            self.register_buffer("augmentation_stream", torch.tensor([seed, 0], dtype=torch.int64))
 
     # -- LeRobot API -------------------------------------------------------------------------
 
@@ -272,10 +279,13 @@ class GraphTransporterPolicy(PreTrainedPolicy):
                 state[:, 0] if state.dim() == 3 else state, MAX_BEADS, height, width
             )
             points += [beads_current.to(labels.device), beads_goal.to(labels.device)]
+        seed, draws = (int(v) for v in self.augmentation_stream.tolist())
+        self.augmentation_stream[1] += 1
         return random_planar_transform(
             torch.cat(points, dim=1),
             max_shift=2 * self.config.augmentation_shift_px / width,
             margin=4 / width,
+            generator=torch.Generator().manual_seed(seed + draws),
         )
 
     def _keypoints(

@@ -7,6 +7,7 @@ import json
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from conftest import BIN, SMALL, TINY_REPO_ID, subprocess_env
@@ -108,6 +109,51 @@ def test_resume_continues_a_run(trained, tiny_dataset):
         num_workers=0,
     )
     assert lerobot_runs.trained_steps(copy) == 4
+
+
+def _tiny_run(tiny_dataset, **overrides) -> dict:
+    """``lerobot_runs.train`` arguments for 4 quiet steps on the tiny data's first two episodes."""
+    args = dict(
+        dataset_root=tiny_dataset, repo_id=TINY_REPO_ID, episodes=[0, 1], steps=4, batch_size=2,
+        echo=False, num_workers=0,
+    )
+    return {**args, **overrides}
+
+
+def test_same_seed_gives_the_same_weights_and_resuming_loses_nothing(tiny_dataset, tmp_path):
+    """Seeded runs are reproducible bit for bit on one thread count, and a run interrupted after
+    its step-2 checkpoint and resumed ends with the weights of one that never stopped: the
+    sampler's position, the optimiser, the schedule and the random state of the SE(2)
+    augmentation (the model's only randomness) are all restored."""
+    from safetensors.torch import load_file
+
+    common = _tiny_run(
+        tiny_dataset,
+        seed=7,
+        policy_args=[*SMALL, "--policy.se2_augmentation=true"],
+        threads=1,
+        log_freq=1,
+        save_freq=2,
+    )
+    for run in ("first", "second"):
+        lerobot_runs.train(tmp_path / run, **common)
+    # An interruption between the two checkpoints: the step-4 one never got written.
+    shutil.rmtree(tmp_path / "second" / "checkpoints" / "000004")
+    (tmp_path / "second" / "checkpoints" / "last").unlink()
+    (tmp_path / "second" / "checkpoints" / "last").symlink_to("000002")
+    assert lerobot_runs.trained_steps(tmp_path / "second") == 2
+    lerobot_runs.train(tmp_path / "second", **common)
+
+    def weights(run: str, step: int) -> dict:
+        ckpt = tmp_path / run / "checkpoints" / f"{step:06d}" / "pretrained_model"
+        return load_file(ckpt / "model.safetensors")
+
+    for step in (2, 4):
+        a, b = weights("first", step), weights("second", step)
+        assert a.keys() == b.keys()
+        assert all(a[k].equal(b[k]) for k in a), f"step {step} weights differ"
+    before, after = weights("first", 2), weights("first", 4)
+    assert any(not before[k].equal(after[k]) for k in before)  # the steps did train
 
 
 def test_detector_export_and_reload(trained, tmp_path):
@@ -215,11 +261,46 @@ def test_evaluate_with_other_inference_masks_keeps_its_own_measurements(trained,
     assert "'test_time_augmentation': 'dihedral'" in log and "'inference_masks': 'as_trained'" in log
 
 
+def test_evaluate_caps_the_threads_of_both_measurements(tmp_path, monkeypatch, capsys):
+    """--threads reaches the in-process imitation error (torch's pool, restored after) and each
+    lerobot-eval run; a bad value is refused before anything runs."""
+    import torch
+
+    from lerobot_graph_transporter.cli import main as cli_main
+    from lerobot_graph_transporter.evaluation import checkpoint as checkpoint_module
+
+    seen = {}
+
+    def fake_imitation(*args, **kwargs):
+        seen["imitation"] = torch.get_num_threads()
+        return {obj: {"e_pick": 0.1, "e_place": 0.2, "n_frames": 3} for obj in ("rope", "ring")}
+
+    def fake_run_logged(cmd, log_path, echo, threads=None, label=""):
+        seen.setdefault("lerobot-eval", []).append(threads)
+        out = Path(next(a for a in cmd if a.startswith("--output_dir=")).split("=", 1)[1])
+        out.mkdir(parents=True)
+        metrics = {"successes": [True, False], "sum_rewards": [-3.0, -20.0]}
+        (out / "eval_info.json").write_text(json.dumps({"per_task": [{"metrics": metrics}]}))
+
+    monkeypatch.setattr(checkpoint_module, "evaluate_imitation", fake_imitation)
+    monkeypatch.setattr(lerobot_runs, "_run_logged", fake_run_logged)
+    before = torch.get_num_threads()
+    args = ["evaluate", "--policy.path=ckpt", "--dataset.root=data", f"--output-dir={tmp_path}"]
+    assert cli_main([*args, "--eval-episodes=2", "--threads=1"]) == 0
+    assert seen == {"imitation": 1, "lerobot-eval": [1, 1]}
+    assert torch.get_num_threads() == before
+    assert json.loads((tmp_path / "summary.json").read_text())["threads"] == 1
+    assert cli_main([*args, "--threads=0"]) == 2
+    assert "--threads must be >= 1" in capsys.readouterr().err
+
+
 def test_logged_runs_get_their_thread_cap_and_label(tmp_path, capsys):
     """The cap reaches the child's environment (torch reads it at start-up), echoed lines carry
     the run's name so that side-by-side logs stay readable."""
-    probe = ("import os; print('OSError: torchcodec noise'); e = os.environ; "
-             "print('INFO ot_train.py step:1 threads', e['OMP_NUM_THREADS'], e['MKL_NUM_THREADS'])")
+    probe = (
+        "import os; print('OSError: torchcodec noise'); e = os.environ; "
+        "print('INFO ot_train.py step:1 threads', e['OMP_NUM_THREADS'], e['MKL_NUM_THREADS'])"
+    )
     log = tmp_path / "probe.log"
     lerobot_runs._run_logged([sys.executable, "-c", probe], log, echo=True, threads=1, label="graph")
     assert "OSError: torchcodec noise" in log.read_text()
@@ -235,14 +316,12 @@ def test_side_by_side_trains_every_run_and_raises_a_failure_after_the_rest(train
     cfg = json.loads(cfg_path.read_text())
     cfg["output_dir"] = str(copy)
     cfg_path.write_text(json.dumps(cfg))
-    common = dict(
-        dataset_root=tiny_dataset, repo_id=TINY_REPO_ID, episodes=[0, 1], steps=4, batch_size=2, seed=1,
-        echo=False, num_workers=0,
-    )
+    common = _tiny_run(tiny_dataset, seed=1)
     runs = {
         "resumed": dict(train_dir=copy, policy_args=SMALL, **common),
-        "broken": dict(train_dir=trained.parent / "broken", policy_args=[*SMALL, "--policy.knn=99"],
-                       **common),
+        "broken": dict(
+            train_dir=trained.parent / "broken", policy_args=[*SMALL, "--policy.knn=99"], **common
+        ),
     }
     with pytest.raises(RuntimeError, match="lerobot-train failed"):
         lerobot_runs.train_side_by_side(runs, jobs=2)

@@ -81,3 +81,14 @@ def test_seeded_draws_repeat():
     torch.manual_seed(3)
     b = random_planar_transform(points, 0.1)
     assert torch.equal(a.rotation, b.rotation) and torch.equal(a.shift, b.shift)
+
+
+def test_a_generator_gives_its_own_stream_whatever_the_global_rng_does():
+    points = torch.zeros(4, 1, 2)
+    torch.manual_seed(3)
+    a = random_planar_transform(points, 0.1, generator=torch.Generator().manual_seed(11))
+    torch.rand(5)  # the global RNG moves on; the generator's stream does not care
+    b = random_planar_transform(points, 0.1, generator=torch.Generator().manual_seed(11))
+    c = random_planar_transform(points, 0.1, generator=torch.Generator().manual_seed(12))
+    assert torch.equal(a.rotation, b.rotation) and torch.equal(a.shift, b.shift)
+    assert not torch.equal(a.rotation, c.rotation)

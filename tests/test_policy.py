@@ -337,7 +337,6 @@ def test_se2_augmentation_moves_labels_with_the_beads_and_only_in_training(tiny_
     # the oracle picks a bead: after the transform the pick label still lies on one
     pick_rc = table_to_pixel_index(batch["action"][:, :2], SIZE, SIZE)
     place_rc = table_to_pixel_index(batch["action"][:, 2:], SIZE, SIZE)
-    torch.manual_seed(1)
     augment = policy._augmentation(batch, pick_rc, place_rc, SIZE, SIZE)
     assert not torch.allclose(augment.rotation, torch.eye(2).expand(4, 2, 2))
     beads, _ = ground_truth_keypoints(batch["observation.environment_state"], MAX_BEADS, SIZE, SIZE)
@@ -350,14 +349,17 @@ def test_se2_augmentation_moves_labels_with_the_beads_and_only_in_training(tiny_
     after = nearest_bead(augment.pixels(pick_rc, SIZE, SIZE), augment.points(beads))
     assert (after - before).abs().max() <= 1.0, (before, after)
 
-    def loss_with_seed(seed):
-        torch.manual_seed(seed)
+    def loss() -> float:
         return policy.forward(batch)[0].item()
 
     policy.train()
-    assert loss_with_seed(1) == loss_with_seed(1) != loss_with_seed(2)
+    first, second = loss(), loss()
+    assert first != second  # a new draw at every training step
+    policy.augmentation_stream[1] -= 1
+    torch.manual_seed(5)
+    assert loss() == second  # the policy's own stream decides, not torch's global RNG
     policy.eval()  # no augmentation outside training
-    assert loss_with_seed(1) == loss_with_seed(2)
+    assert loss() == loss()
 
 
 def test_save_and_load_give_identical_actions(tmp_path, tiny_dataset):

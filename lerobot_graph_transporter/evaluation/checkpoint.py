@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from lerobot_graph_transporter.evaluation import lerobot_runs
@@ -19,6 +20,21 @@ from lerobot_graph_transporter.evaluation.imitation import evaluate_imitation
 ENV_TASKS = {"rope": "Rope-v0", "ring": "RopeRing-v0"}
 EVAL_SEED = 100_000
 """First seed of the held-out tasks: far from the dataset's seeds, the same for every model."""
+
+
+@contextmanager
+def _torch_threads(threads: int | None) -> Iterator[None]:
+    if threads is None:
+        yield
+        return
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def evaluate_checkpoint(
@@ -36,25 +52,36 @@ def evaluate_checkpoint(
     spent: Callable[[str, float], None] | None = None,
     inference_masks: str | None = None,
     test_time_augmentation: str | None = None,
+    threads: int | None = None,
 ) -> dict[str, dict]:
     """``{object: {e_pick, e_place, n_frames, success_rate, n_tasks, ...}}`` for rope and ring.
 
     ``imitation_cache`` is a JSON file and ``eval_dir / <object>`` lerobot-eval's output folder;
     what exists is reused. ``spent(stage, seconds)`` is told the time of each part that ran.
     ``inference_masks`` and ``test_time_augmentation`` override the checkpoint's settings in both
-    measurements (None keeps them).
+    measurements (None keeps them). ``threads`` caps torch's CPU threads in both (None: all cores),
+    so that evaluations run side by side do not fight over the cores.
     """
     if eval_episodes < 1:
         raise ValueError(f"eval_episodes must be >= 1, got {eval_episodes}")
+    if threads is not None and threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {threads}")
     if imitation_cache.exists():
         errors = json.loads(imitation_cache.read_text())
     else:
         print(f"imitation error of {checkpoint} on the {split} split", flush=True)
         t0 = time.perf_counter()
-        errors = evaluate_imitation(
-            checkpoint, dataset_root, repo_id, split, device=device, progress=progress,
-            inference_masks=inference_masks, test_time_augmentation=test_time_augmentation,
-        )
+        with _torch_threads(threads):
+            errors = evaluate_imitation(
+                checkpoint,
+                dataset_root,
+                repo_id,
+                split,
+                device=device,
+                progress=progress,
+                inference_masks=inference_masks,
+                test_time_augmentation=test_time_augmentation,
+            )
         imitation_cache.parent.mkdir(parents=True, exist_ok=True)
         imitation_cache.write_text(json.dumps(errors, indent=2))
         if spent:
@@ -63,7 +90,8 @@ def evaluate_checkpoint(
     overrides = {
         name: value
         for name, value in (
-            ("inference_masks", inference_masks), ("test_time_augmentation", test_time_augmentation)
+            ("inference_masks", inference_masks),
+            ("test_time_augmentation", test_time_augmentation),
         )
         if value is not None
     }
@@ -83,6 +111,7 @@ def evaluate_checkpoint(
             device=device,
             echo=progress,
             policy_overrides=overrides or None,
+            threads=threads,
         )
         if summary["n_tasks"] != eval_episodes:
             raise ValueError(

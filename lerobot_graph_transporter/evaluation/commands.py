@@ -54,6 +54,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         device=args.device,
         inference_masks=args.inference_masks,
         test_time_augmentation=args.test_time_augmentation,
+        threads=args.threads,
     )
     lines = [
         "| object | e_pick | e_place | success | 95 % CI | tasks | mean actions (successful) |",
@@ -69,10 +70,20 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         )
     print("\n".join(lines))
     summary = args.output_dir / f"summary{suffix}.json"
-    summary.write_text(json.dumps(
-        {"policy_path": str(args.policy_path), "seed": args.seed, "eval_batch_size": args.eval_batch_size,
-         "inference_masks": args.inference_masks, "test_time_augmentation": args.test_time_augmentation,
-         **measured}, indent=2))
+    summary.write_text(
+        json.dumps(
+            {
+                "policy_path": str(args.policy_path),
+                "seed": args.seed,
+                "eval_batch_size": args.eval_batch_size,
+                "inference_masks": args.inference_masks,
+                "test_time_augmentation": args.test_time_augmentation,
+                "threads": args.threads,
+                **measured,
+            },
+            indent=2,
+        )
+    )
     print(f"written to {summary}")
     return 0
 
@@ -153,7 +164,12 @@ def _reproduce(args: argparse.Namespace, preset_name: str) -> int:
     if args.with_ground_truth_keypoints:
         models += ("ground_truth_keypoints",)
     reproduce(
-        output_dir, preset, preset_name, results_dir, device=args.device, models=models,
+        output_dir,
+        preset,
+        preset_name,
+        results_dir,
+        device=args.device,
+        models=models,
         inference_mask_rows=tuple(dict.fromkeys(args.inference_masks_rows)),
         test_time_augmentation_rows=tuple(dict.fromkeys(args.test_time_augmentation_rows)),
     )
@@ -210,14 +226,20 @@ def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
     from lerobot_graph_transporter.evaluation.results import INFERENCE_MASK_ROWS, TEST_TIME_AUGMENTATION_ROWS
 
     p.add_argument(
-        "--inference-masks-rows", nargs="*", default=["pick_only"], choices=sorted(INFERENCE_MASK_ROWS),
+        "--inference-masks-rows",
+        nargs="*",
+        default=["pick_only"],
+        choices=sorted(INFERENCE_MASK_ROWS),
         metavar="SETTING",
         help="also evaluate the trained Graph-Transporter acting with these --policy.inference_masks "
         "settings, each its own results row (no retraining): pick_only leaves the goal mask out, none "
         "both masks (docs/benchmarks.md section 3); the flag with no setting adds no such row",
     )
     p.add_argument(
-        "--test-time-augmentation-rows", nargs="*", default=[], choices=sorted(TEST_TIME_AUGMENTATION_ROWS),
+        "--test-time-augmentation-rows",
+        nargs="*",
+        default=[],
+        choices=sorted(TEST_TIME_AUGMENTATION_ROWS),
         metavar="SETTING",
         help="also evaluate every row above with these --policy.test_time_augmentation settings, each "
         "its own row (no retraining; about 2.5x the evaluation time per row for dihedral): dihedral "
@@ -228,11 +250,16 @@ def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
 def _add_dataset_arguments(p: argparse.ArgumentParser) -> None:
     """The dataset whose split the imitation error is measured on (imitation and evaluate)."""
     p.add_argument(
-        "--dataset.root", dest="dataset_root", type=Path, required=True,
+        "--dataset.root",
+        dest="dataset_root",
+        type=Path,
+        required=True,
         help="dataset folder written by `graph-transporter generate`",
     )
     p.add_argument(
-        "--dataset.repo_id", dest="dataset_repo_id", default="local/graph_transporter_demos",
+        "--dataset.repo_id",
+        dest="dataset_repo_id",
+        default="local/graph_transporter_demos",
         help="that dataset's repo id (user/name)",
     )
     p.add_argument("--split", default="test", choices=["train", "val", "test"], help="split to measure on")
@@ -246,12 +273,17 @@ def _add_inference_arguments(p: argparse.ArgumentParser) -> None:
     )
 
     p.add_argument(
-        "--policy.inference_masks", dest="inference_masks", default=None, choices=INFERENCE_MASKS,
+        "--policy.inference_masks",
+        dest="inference_masks",
+        default=None,
+        choices=INFERENCE_MASKS,
         help="masks the trained model applies when it acts (default: the checkpoint's setting); "
         "pick_only leaves the goal mask M_g out, none both (docs/benchmarks.md section 3)",
     )
     p.add_argument(
-        "--policy.test_time_augmentation", dest="test_time_augmentation", default=None,
+        "--policy.test_time_augmentation",
+        dest="test_time_augmentation",
+        default=None,
         choices=TEST_TIME_AUGMENTATIONS,
         help="average the pick and place maps over the images turned by quarter turns (rotations, 4 "
         "forward passes per action) and also mirrored (dihedral, 8); default: the checkpoint's setting",
@@ -291,6 +323,15 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=EVAL_SEED, help="seed of the first held-out task")
     p.add_argument("--eval-batch-size", type=int, default=2, help="envs lerobot-eval runs in parallel")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help=(
+            "CPU threads for torch in both measurements (default: all cores); give each of several "
+            "evaluations run side by side its share, e.g. 1 each for two on 2 cores"
+        ),
+    )
     p.set_defaults(handler=_cmd_evaluate)
 
     p = sub.add_parser(

@@ -205,10 +205,12 @@ def evaluate(
     device: str = "cpu",
     echo: bool = True,
     policy_overrides: dict[str, str] | None = None,
+    threads: int | None = None,
 ) -> dict:
     """Success rate over ``n_episodes`` held-out tasks with ``lerobot-eval`` (skipped if done).
 
-    ``policy_overrides`` are passed as ``--policy.<name>=<value>`` on top of the checkpoint's config.
+    ``policy_overrides`` are passed as ``--policy.<name>=<value>`` on top of the checkpoint's config;
+    ``threads`` caps the run's CPU threads (default: torch's, all cores).
     """
     info_path = eval_dir / "eval_info.json"
     if not info_path.exists():
@@ -226,7 +228,7 @@ def evaluate(
             f"--output_dir={eval_dir}",
             *(f"--policy.{name}={value}" for name, value in (policy_overrides or {}).items()),
         ]
-        _run_logged(cmd, eval_dir.with_name(eval_dir.name + ".log"), echo)
+        _run_logged(cmd, eval_dir.with_name(eval_dir.name + ".log"), echo, threads=threads)
     return summarize_eval(json.loads(info_path.read_text()))
 
 

@@ -59,13 +59,18 @@ class PlanarTransform:
 
 
 def random_planar_transform(
-    must_stay: Tensor, max_shift: float, margin: float = 0.0, tries: int = 8
+    must_stay: Tensor,
+    max_shift: float,
+    margin: float = 0.0,
+    tries: int = 8,
+    generator: torch.Generator | None = None,
 ) -> PlanarTransform:
     """A uniformly random rotation and a shift of up to ``max_shift`` per axis, for each sample,
     such that every point of ``must_stay`` (B, N, 2) stays inside ``[-1 + margin, 1 - margin]``.
 
-    A sample for which ``tries`` draws all fail keeps the identity. Uses torch's global RNG, so a
-    seeded run (``lerobot-train --seed``) draws the same transforms.
+    A sample for which ``tries`` draws all fail keeps the identity. The numbers come from
+    ``generator`` (a CPU one; default: torch's global RNG) and are drawn on the CPU, so the same
+    generator gives the same transforms on any device.
     """
     if max_shift < 0:
         raise ValueError(f"max_shift must be >= 0, got {max_shift}")
@@ -74,10 +79,10 @@ def random_planar_transform(
     pending = torch.ones(b, dtype=torch.bool, device=device)
     limit = 1.0 - margin
     for _ in range(tries):
-        angle = (torch.rand(b, device=device) * 2 - 1) * math.pi
+        angle = ((torch.rand(b, generator=generator) * 2 - 1) * math.pi).to(device)
         cos, sin = torch.cos(angle), torch.sin(angle)
         rotation = torch.stack([torch.stack([cos, -sin], -1), torch.stack([sin, cos], -1)], -2)
-        shift = (torch.rand(b, 2, device=device) * 2 - 1) * max_shift
+        shift = ((torch.rand(b, 2, generator=generator) * 2 - 1) * max_shift).to(device)
         candidate = PlanarTransform(rotation, shift)
         inside = (candidate.points(must_stay).abs() < limit).flatten(1).all(dim=1)
         accept = pending & inside
