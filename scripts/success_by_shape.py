@@ -1,0 +1,123 @@
+"""Success per goal shape: which of the env's task families an evaluated checkpoint fails on.
+
+``graph-transporter evaluate`` reports one success rate per object, but the tasks are drawn from
+several goal shapes (rope: line, L, V, N, random; ring: circle, square, moved, random;
+``gym_deformable.tasks``) that differ in difficulty. Task ``i`` of an evaluation is the env reset
+with seed ``seed + i`` (lerobot-eval's seeding), so this resets the env at each of those seeds
+(about 0.25 s each, no policy and no rendering needed beyond the env's own) to learn its goal
+shape, then prints each run's successes per object and shape.
+
+Each run is ``LABEL=PATH`` with the files ``graph-transporter compare`` reads (``evaluate``'s
+summary.json or a lerobot-eval folder; a folder carries no seed, so ``--seed`` is used). Several
+paths joined by commas are pooled: one row for two task sets of the same checkpoint. Example,
+with ``E=docs/evaluations G=graph_transporter_se2_finetune_goal_mask_off_at_inference``::
+
+    python scripts/success_by_shape.py \
+    "se2=$E/${G}_2400_tasks_step_8000_plus_3000.json,$E/${G}_2400_tasks_step_8000_plus_3000_tasks_200000.json"
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections import Counter
+from functools import cache
+from pathlib import Path
+
+from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED
+from lerobot_graph_transporter.evaluation.commands import load_run
+from lerobot_graph_transporter.evaluation.results import OBJECTS
+
+TASK_IDS = {"rope": "gym_deformable/Rope-v0", "ring": "gym_deformable/RopeRing-v0"}
+
+
+@cache
+def _env(obj: str):
+    import gym_deformable  # noqa: F401  (registers the ids)
+    import gymnasium as gym
+
+    return gym.make(TASK_IDS[obj]).unwrapped
+
+
+@cache
+def goal_shape(obj: str, seed: int) -> str:
+    env = _env(obj)
+    env.reset(seed=seed)
+    return env.task_plan.shape
+
+
+def shape_counts(obj: str, runs: list[dict], default_seed: int) -> tuple[Counter, Counter]:
+    """(solved, tasks) per shape, over the given runs of one group."""
+    solved, tasks = Counter(), Counter()
+    for run in runs:
+        seed = int(run.get("seed", default_seed))
+        for i, ok in enumerate(run[obj]["episode_successes"]):
+            shape = goal_shape(obj, seed + i)
+            tasks[shape] += 1
+            solved[shape] += bool(ok)
+    return solved, tasks
+
+
+def task_sets(runs: list[dict], default_seed: int) -> list[tuple[str, int, int]]:
+    return sorted(
+        (obj, int(r.get("seed", default_seed)), len(r[obj]["episode_successes"]))
+        for r in runs
+        for obj in OBJECTS
+    )
+
+
+def shape_table(groups: dict[str, list[dict]], default_seed: int = EVAL_SEED) -> str:
+    """Markdown: per object and shape, the task count and each group's solved count and rate."""
+    (first, first_runs), *others = groups.items()
+    for label, runs in others:
+        if task_sets(runs, default_seed) != task_sets(first_runs, default_seed):
+            raise ValueError(
+                f"{label} ran on other tasks than {first} (first seeds and counts differ): "
+                "per-shape rates of different task sets are not comparable"
+            )
+    lines = [
+        "| object | goal shape | tasks | " + " | ".join(groups) + " |",
+        "|---|---|---|" + "---|" * len(groups),
+    ]
+    for obj in OBJECTS:
+        counts = {label: shape_counts(obj, runs, default_seed) for label, runs in groups.items()}
+        tasks = counts[first][1]
+        for shape in sorted(tasks):
+            cells = [f"{solved[shape]} ({solved[shape] / tasks[shape]:.0%})" for solved, _ in counts.values()]
+            lines.append(f"| {obj} | {shape} | {tasks[shape]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "runs",
+        nargs="+",
+        metavar="LABEL=PATH[,PATH...]",
+        help="evaluate's summary.json or a lerobot-eval folder; commas pool task sets",
+    )
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=EVAL_SEED,
+        help=f"first task's seed for files that do not record one (default {EVAL_SEED})",
+    )
+    args = parser.parse_args()
+    groups: dict[str, list[dict]] = {}
+    for text in args.runs:
+        label, sep, paths = text.partition("=")
+        if not sep or not label or not paths:
+            parser.error(f"expected LABEL=PATH[,PATH...], got {text!r}")
+        try:
+            groups[label] = [load_run(label, Path(p)) for p in paths.split(",")]
+        except ValueError as err:
+            parser.error(str(err))
+    try:
+        print(shape_table(groups, args.seed))
+    except ValueError as err:
+        parser.error(str(err))
+
+
+if __name__ == "__main__":
+    main()

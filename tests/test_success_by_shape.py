@@ -1,0 +1,70 @@
+"""scripts/success_by_shape.py: task i of an evaluation is the env reset with seed + i."""
+
+import json
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+
+import gym_deformable  # noqa: F401
+import gymnasium as gym
+
+SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "success_by_shape.py"
+
+
+def _shapes(task_id: str, seeds: range) -> list[str]:
+    env = gym.make(task_id).unwrapped
+    shapes = []
+    for seed in seeds:
+        env.reset(seed=seed)
+        shapes.append(env.task_plan.shape)
+    env.close()
+    return shapes
+
+
+def test_successes_are_counted_per_goal_shape_of_each_tasks_seed(tmp_path):
+    rope_ok = [True, False, True, True, False, True]
+    ring_ok = [False, True, True, False, True, True]
+    # Two task sets of one checkpoint, pooled: seeds 100000.. and 200000.. (3 tasks each).
+    parts = []
+    for k, seed in enumerate((100000, 200000)):
+        path = tmp_path / f"part{k}.json"
+        rope = {"episode_successes": rope_ok[3 * k : 3 * k + 3]}
+        ring = {"episode_successes": ring_ok[3 * k : 3 * k + 3]}
+        path.write_text(json.dumps({"seed": seed, "rope": rope, "ring": ring}))
+        parts.append(str(path))
+
+    out = subprocess.run(
+        [sys.executable, str(SCRIPT), f"pooled={','.join(parts)}"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+
+    for obj, task_id, ok in (
+        ("rope", "gym_deformable/Rope-v0", rope_ok),
+        ("ring", "gym_deformable/RopeRing-v0", ring_ok),
+    ):
+        shapes = _shapes(task_id, range(100000, 100003)) + _shapes(task_id, range(200000, 200003))
+        tasks, solved = Counter(shapes), Counter(s for s, good in zip(shapes, ok, strict=True) if good)
+        rows = [line for line in out.splitlines() if line.startswith(f"| {obj} |")]
+        assert len(rows) == len(tasks)
+        for shape, n in tasks.items():
+            assert f"| {obj} | {shape} | {n} | {solved[shape]} ({solved[shape] / n:.0%}) |" in rows
+
+
+def test_runs_on_different_tasks_are_refused(tmp_path):
+    def summary(name, seed):
+        path = tmp_path / f"{name}.json"
+        runs = {"rope": {"episode_successes": [True]}, "ring": {"episode_successes": [False]}}
+        path.write_text(json.dumps({"seed": seed, **runs}))
+        return f"{name}={path}"
+
+    bad = subprocess.run(
+        [sys.executable, str(SCRIPT), summary("a", 100000), summary("b", 200000)],
+        capture_output=True,
+        text=True,
+    )
+    assert bad.returncode != 0 and "other tasks" in bad.stderr
+    malformed = subprocess.run([sys.executable, str(SCRIPT), "a"], capture_output=True, text=True)
+    assert malformed.returncode != 0 and "LABEL=PATH" in malformed.stderr
