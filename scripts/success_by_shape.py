@@ -57,6 +57,15 @@ def shape_counts(obj: str, runs: list[dict], default_seed: int) -> tuple[Counter
     return solved, tasks
 
 
+def _learn_shapes(runs: list[dict], default_seed: int) -> None:
+    """Reset the env once per task up front, with a progress bar (about a minute per 200)."""
+    from tqdm.auto import tqdm
+
+    tasks = [(obj, seed + i) for obj, seed, n in task_sets(runs, default_seed) for i in range(n)]
+    for obj, seed in tqdm(tasks, desc="goal shapes (env resets)"):
+        goal_shape(obj, seed)
+
+
 def task_sets(runs: list[dict], default_seed: int) -> list[tuple[str, int, int]]:
     return sorted(
         (obj, int(r.get("seed", default_seed)), len(r[obj]["episode_successes"]))
@@ -74,6 +83,7 @@ def shape_table(groups: dict[str, list[dict]], default_seed: int = EVAL_SEED) ->
                 f"{label} ran on other tasks than {first} (first seeds and counts differ): "
                 "per-shape rates of different task sets are not comparable"
             )
+    _learn_shapes(first_runs, default_seed)
     lines = [
         "| object | goal shape | tasks | " + " | ".join(groups) + " |",
         "|---|---|---|" + "---|" * len(groups),
