@@ -19,9 +19,8 @@ with ``E=docs/evaluations G=graph_transporter S=2400_tasks_step_8000``::
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from lerobot_graph_transporter.evaluation.commands import load_run
+from lerobot_graph_transporter.evaluation.commands import load_group
 from lerobot_graph_transporter.evaluation.metrics import (
     fisher_exact_p,
     mcnemar_exact_p,
@@ -29,13 +28,6 @@ from lerobot_graph_transporter.evaluation.metrics import (
     wilson_interval,
 )
 from lerobot_graph_transporter.evaluation.results import OBJECTS
-
-
-def parse_group(text: str) -> tuple[str, list[dict]]:
-    label, sep, paths = text.partition("=")
-    if not sep or not label or not paths:
-        raise ValueError(f"expected LABEL=PATH[,PATH...], got {text!r}")
-    return label, [load_run(label, Path(p)) for p in paths.split(",")]
 
 
 def pooled_table(groups: dict[str, list[dict]]) -> str:
@@ -75,7 +67,7 @@ def main() -> None:
         "groups", nargs="+", metavar="LABEL=PATH[,PATH...]", help="the first is the reference"
     )
     args = parser.parse_args()
-    groups = dict(parse_group(g) for g in args.groups)
+    groups = dict(load_group(g) for g in args.groups)
     if len(groups) < 2:
         parser.error("need at least two groups")
     print(pooled_table(groups))

@@ -21,10 +21,9 @@ from __future__ import annotations
 import argparse
 from collections import Counter
 from functools import cache
-from pathlib import Path
 
 from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED
-from lerobot_graph_transporter.evaluation.commands import load_run
+from lerobot_graph_transporter.evaluation.commands import load_group
 from lerobot_graph_transporter.evaluation.results import OBJECTS
 
 TASK_IDS = {"rope": "gym_deformable/Rope-v0", "ring": "gym_deformable/RopeRing-v0"}
@@ -114,17 +113,8 @@ def main() -> None:
         help=f"first task's seed for files that do not record one (default {EVAL_SEED})",
     )
     args = parser.parse_args()
-    groups: dict[str, list[dict]] = {}
-    for text in args.runs:
-        label, sep, paths = text.partition("=")
-        if not sep or not label or not paths:
-            parser.error(f"expected LABEL=PATH[,PATH...], got {text!r}")
-        try:
-            groups[label] = [load_run(label, Path(p)) for p in paths.split(",")]
-        except ValueError as err:
-            parser.error(str(err))
     try:
-        print(shape_table(groups, args.seed))
+        print(shape_table(dict(load_group(text) for text in args.runs), args.seed))
     except ValueError as err:
         parser.error(str(err))
 

@@ -110,6 +110,14 @@ def load_run(label: str, path: Path) -> dict:
     return summary
 
 
+def load_group(text: str) -> tuple[str, list[dict]]:
+    """``LABEL=PATH[,PATH...]`` -> (label, one ``load_run`` per path): runs pooled as one group."""
+    label, sep, paths = text.partition("=")
+    if not sep or not label or not paths:
+        raise ValueError(f"expected LABEL=PATH[,PATH...], got {text!r}")
+    return label, [load_run(label, Path(p)) for p in paths.split(",")]
+
+
 def _cmd_compare(args: argparse.Namespace) -> int:
     from lerobot_graph_transporter.evaluation.metrics import paired_success
     from lerobot_graph_transporter.evaluation.results import OBJECTS
