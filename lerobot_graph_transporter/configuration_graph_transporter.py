@@ -14,6 +14,7 @@ from lerobot_graph_transporter.model.symmetry import SYMMETRIES
 KEYPOINT_SOURCES = ("learned", "ground_truth")
 INFERENCE_MASKS = ("as_trained", "pick_only", "none")
 TEST_TIME_AUGMENTATIONS = tuple(SYMMETRIES)
+PLACE_SOURCES = ("model", "chain")
 
 
 @PreTrainedConfig.register_subclass("graph_transporter")
@@ -67,6 +68,14 @@ class GraphTransporterConfig(PreTrainedConfig):
             and mirrored, and average the pick and place probabilities, turned back, before each
             argmax (``model.symmetry``). It costs that many forward passes per action
             (docs/benchmarks.md section 3 has what it measures). Needs square images.
+        place_source: Not in the paper; training is unchanged. ``"model"`` (default) places at
+            the place map's argmax. ``"chain"`` keeps the model's pick and places by geometry
+            (``model.chain``): the object's pixels in the current and goal images are ordered
+            into a chain each, and the pick is carried to the same arc-length position on the
+            goal chain. The place map cannot tell how far along the rope a picked bead is, which
+            decides its target on shapes with corners (docs/benchmarks.md section 3). Reads the
+            object's kind (rope or ring: open or closed chain) and its bead count from the
+            environment state's first two numbers, never the bead positions.
         mask_std: Standard deviation of the Gaussian masks M_t and M_g, in the [-1, 1]
             normalised image frame (the authors' code: inverse std 10, i.e. 0.1).
         crop_size: Side of the query crop and of the place kernel, in pixels. The paper's 64 px
@@ -95,6 +104,15 @@ class GraphTransporterConfig(PreTrainedConfig):
             trains its Transporter; a draw that would push a label or a bead out of the image
             is redrawn (``model.augmentation``). Inference is unchanged. Needs square images.
         augmentation_shift_px: Largest shift per axis of ``se2_augmentation``, in pixels.
+        chain_channels: Not in the paper (default False). Four more input maps for the three
+            FCNs, stacked onto the two images: how far along the object each object pixel is
+            (cos and sin of its arc-length phase, current image then goal image, the goal read
+            in the direction aligned to the current; ``model.chain.fraction_maps``), so the
+            place correlation can match a picked point with the goal point at the same position
+            along the rope. Computed from the images (after ``se2_augmentation``) and the object's
+            kind and bead count in the environment state, at every training step and action.
+            ``lerobot-train --policy.path=CKPT --policy.chain_channels=true`` starts from a
+            checkpoint trained without them, the new inputs' weights at zero.
         optimizer_lr ... scheduler_*: Adam and a cosine schedule with warm-up.
     """
 
@@ -114,6 +132,7 @@ class GraphTransporterConfig(PreTrainedConfig):
     shared_graph_encoder: bool = False
     inference_masks: str = "as_trained"
     test_time_augmentation: str = "none"
+    place_source: str = "model"
     mask_std: float = 0.1
     crop_size: int = 32
     fcn_width: int = 16
@@ -128,6 +147,7 @@ class GraphTransporterConfig(PreTrainedConfig):
     detector_path: str | None = None
 
     se2_augmentation: bool = False
+    chain_channels: bool = False
     augmentation_shift_px: int = 8
 
     optimizer_lr: float = 3e-4
@@ -180,6 +200,7 @@ class GraphTransporterConfig(PreTrainedConfig):
             )
         self.validate_inference_masks()
         self.validate_test_time_augmentation()
+        self.validate_place_source()
         if self.knn >= self.num_keypoints:
             raise ValueError(f"knn ({self.knn}) must be smaller than num_keypoints ({self.num_keypoints})")
         if self.crop_size % 2:
@@ -218,6 +239,11 @@ class GraphTransporterConfig(PreTrainedConfig):
                 f"test_time_augmentation must be one of {TEST_TIME_AUGMENTATIONS}, "
                 f"got {self.test_time_augmentation!r}"
             )
+
+    def validate_place_source(self) -> None:
+        """Also called after ``place_source`` is changed on a loaded checkpoint's config."""
+        if self.place_source not in PLACE_SOURCES:
+            raise ValueError(f"place_source must be one of {PLACE_SOURCES}, got {self.place_source!r}")
 
     @property
     def pick_mask_at_inference(self) -> bool:

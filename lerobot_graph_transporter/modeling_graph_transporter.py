@@ -7,6 +7,7 @@ metres, both through ``gym_deformable.camera``, the one mapping the env, dataset
 
 from __future__ import annotations
 
+import logging
 from contextvars import ContextVar
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,7 @@ from torch import Tensor
 
 from lerobot_graph_transporter.configuration_graph_transporter import GraphTransporterConfig
 from lerobot_graph_transporter.model.augmentation import PlanarTransform, random_planar_transform
+from lerobot_graph_transporter.model.chain import FRACTION_CHANNELS, chain_place, fraction_maps
 from lerobot_graph_transporter.model.keypoints import KeypointDetector, pixels_to_keypoints
 from lerobot_graph_transporter.model.symmetry import SYMMETRIES
 from lerobot_graph_transporter.model.transporter import (
@@ -93,6 +95,7 @@ class GraphTransporterPolicy(PreTrainedPolicy):
             use_masks=config.keypoint_masks,
             use_offset=config.graph_offset,
             shared_encoder=config.shared_graph_encoder,
+            extra_channels=FRACTION_CHANNELS if config.chain_channels else 0,
         )
         self.detector: KeypointDetector | None = None
         if config.use_graph and config.keypoint_source == "learned":
@@ -143,7 +146,11 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         """Returns ``(B, 4)`` = [pick_x, pick_y, place_x, place_y] in metres on the table."""
         current, goal, _, _ = self._images(batch)
         kp_current, kp_goal = self._keypoints(batch, current, goal)
-        pick_rc, place_rc, _, _ = self._predict(current, goal, kp_current, kp_goal)
+        extra = self._chain_maps(batch, current, goal)
+        pick_rc, place_rc, _, _ = self._predict(current, goal, kp_current, kp_goal, extra)
+        self.config.validate_place_source()
+        if self.config.place_source == "chain":
+            place_rc = self._chain_place(batch, current, goal, pick_rc, place_rc)
         size = current.shape[-2]
         return torch.cat([pixel_index_to_table(pick_rc, size), pixel_index_to_table(place_rc, size)], dim=-1)
 
@@ -166,7 +173,8 @@ class GraphTransporterPolicy(PreTrainedPolicy):
             place_rc = augment.pixels(place_rc, height, width)
 
         kp_current, kp_goal = self._keypoints(batch, current, goal, augment)
-        pick_logits, place_logits = self.net(current, goal, kp_current, kp_goal, pick_rc)
+        extra = self._chain_maps(batch, current, goal)  # from the images as augmented
+        pick_logits, place_logits = self.net(current, goal, kp_current, kp_goal, pick_rc, extra)
         pick_loss = pixel_cross_entropy(pick_logits, pick_rc)
         place_loss = pixel_cross_entropy(place_logits, place_rc)
         loss = pick_loss + place_loss
@@ -218,6 +226,38 @@ class GraphTransporterPolicy(PreTrainedPolicy):
             find_metrics(getattr(cfg, "output_dir", None)),
         )
         return ModelCard(f"---\n{card_data.to_yaml()}\n---\n\n{text}")
+
+    @classmethod
+    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
+        """As LeRobot's, but a checkpoint trained without ``chain_channels`` loads into a model with
+        them: each FCN's first convolution gets zero weights for the new input maps, so the model
+        starts acting exactly as the checkpoint did."""
+        from safetensors.torch import load_file
+
+        state = load_file(model_file, device="cpu")
+        own = model.state_dict()
+        widened = []
+        for name, tensor in state.items():
+            target = own.get(name)
+            if (
+                target is not None
+                and name.startswith("net.")
+                and name.endswith("stem.0.weight")
+                and tensor.dim() == 4
+                and target.shape[1] > tensor.shape[1]
+                and target.shape[:1] + target.shape[2:] == tensor.shape[:1] + tensor.shape[2:]
+            ):
+                pad = torch.zeros(tensor.shape[0], target.shape[1] - tensor.shape[1], *tensor.shape[2:])
+                state[name] = torch.cat([tensor, pad.to(tensor.dtype)], dim=1)
+                widened.append(name)
+        if not widened:
+            return super()._load_as_safetensor(model, model_file, map_location, strict)
+        missing, unexpected = model.load_state_dict(state, strict=strict)
+        log = logging.getLogger(__name__)
+        log.info("chain_channels: %d input convolutions widened with zero weights", len(widened))
+        if missing or unexpected:
+            log.warning("missing keys %s, unexpected keys %s", missing, unexpected)
+        return model.to(map_location) if map_location != "cpu" else model
 
     @classmethod
     def from_pretrained(cls, pretrained_name_or_path: str | Path, *args: Any, **kwargs: Any):
@@ -322,7 +362,9 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         """Pick and place probability maps and the chosen pixels, for figures."""
         current, goal, _, _ = self._images(batch)
         kp_current, kp_goal = self._keypoints(batch, current, goal)
-        pick_rc, place_rc, pick_logits, place_logits = self._predict(current, goal, kp_current, kp_goal)
+        pick_rc, place_rc, pick_logits, place_logits = self._predict(
+            current, goal, kp_current, kp_goal, self._chain_maps(batch, current, goal)
+        )
         return (
             F.softmax(pick_logits.flatten(1), -1).view_as(pick_logits),
             F.softmax(place_logits.flatten(1), -1).view_as(place_logits),
@@ -330,8 +372,57 @@ class GraphTransporterPolicy(PreTrainedPolicy):
             place_rc,
         )
 
+    def _object_kinds(self, batch: dict[str, Tensor], setting: str) -> list[tuple[bool, int]]:
+        """(closed chain?, bead count) per sample: the environment state's first two numbers
+        (gym_deformable.state), never its bead positions."""
+        state = batch.get(self.config.env_state_key)
+        if state is None:
+            raise KeyError(
+                f"{setting} reads the object's kind from {self.config.env_state_key!r}, "
+                f"which is not in the input; got {sorted(batch)}"
+            )
+        state = (state[:, 0] if state.dim() == 3 else state).detach().cpu().numpy()
+        return [(bool(vec[1] > 0.5), int(vec[0])) for vec in state]
+
+    @staticmethod
+    def _numpy_images(*images: Tensor) -> list[np.ndarray]:
+        return [x.detach().cpu().permute(0, 2, 3, 1).float().numpy() for x in images]
+
+    def _chain_maps(self, batch: dict[str, Tensor], current: Tensor, goal: Tensor) -> Tensor | None:
+        """``chain_channels``: the (B, 4, H, W) arc-length maps of ``model.chain.fraction_maps``."""
+        if not self.config.chain_channels:
+            return None
+        kinds = self._object_kinds(batch, "chain_channels=true")
+        maps = [
+            fraction_maps(cur, gol, closed, count)
+            for cur, gol, (closed, count) in zip(*self._numpy_images(current, goal), kinds, strict=True)
+        ]
+        return torch.from_numpy(np.stack(maps)).to(current.device)
+
+    def _chain_place(
+        self, batch: dict[str, Tensor], current: Tensor, goal: Tensor, pick_rc: Tensor, place_rc: Tensor
+    ) -> Tensor:
+        """``place_source="chain"``: the pick carried along the object (``model.chain``); the
+        model's place where an image shows no object."""
+        kinds = self._object_kinds(batch, "place_source='chain'")
+        height, width = current.shape[-2:]
+        out = place_rc.clone()
+        for i, (cur, gol, (closed, count)) in enumerate(
+            zip(*self._numpy_images(current, goal), kinds, strict=True)
+        ):
+            rc = chain_place(cur, gol, pick_rc[i].cpu().numpy(), closed=closed, count=count)
+            if rc is not None:
+                out[i, 0] = int(np.clip(np.floor(rc[0]), 0, height - 1))
+                out[i, 1] = int(np.clip(np.floor(rc[1]), 0, width - 1))
+        return out
+
     def _predict(
-        self, current: Tensor, goal: Tensor, kp_current: Tensor | None, kp_goal: Tensor | None
+        self,
+        current: Tensor,
+        goal: Tensor,
+        kp_current: Tensor | None,
+        kp_goal: Tensor | None,
+        extra: Tensor | None = None,
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         # Read at every call, so that ``config.inference_masks`` (and ``test_time_augmentation``)
         # set on a loaded policy applies.
@@ -344,6 +435,7 @@ class GraphTransporterPolicy(PreTrainedPolicy):
             pick_mask=self.config.pick_mask_at_inference,
             place_mask=self.config.place_mask_at_inference,
             symmetries=SYMMETRIES[self.config.test_time_augmentation],
+            extra=extra,
         )
 
     def load_detector(self, path: str | Path) -> None:

@@ -42,7 +42,7 @@ def frame_parts(policy, batch) -> tuple[dict[str, np.ndarray], dict]:
     pick_rc = table_to_pixel_index(batch["action"][:, :2], height, width)
     place_rc = table_to_pixel_index(batch["action"][:, 2:], height, width)
     kp_current, kp_goal = policy._keypoints(batch, current, goal)
-    pick_map, query, key = net.feature_maps(current, goal)
+    pick_map, query, key = net.feature_maps(current, goal, policy._chain_maps(batch, current, goal))
     crop = crop_around(query, pick_rc, net.crop_size)
     offset = net.place_kernel(query, pick_rc, kp_current, kp_goal) - crop
     from_crop, from_offset = cross_correlate(key, crop), cross_correlate(key, offset)

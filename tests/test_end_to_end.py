@@ -259,6 +259,11 @@ def test_evaluate_with_other_inference_masks_keeps_its_own_measurements(trained,
     assert (out / "imitation_test_tta_dihedral.json").exists()
     log = (out / "eval_tta_dihedral" / "rope.log").read_text()
     assert "'test_time_augmentation': 'dihedral'" in log and "'inference_masks': 'as_trained'" in log
+    # so is the chain place, which lerobot-eval gets as one more override
+    assert cli_main([*args[:-1], "--policy.place_source=chain"]) == 0
+    summary = json.loads((out / "summary_place_chain.json").read_text())
+    assert summary["place_source"] == "chain" and summary["ring"]["n_tasks"] == 1
+    assert "'place_source': 'chain'" in (out / "eval_place_chain" / "ring.log").read_text()
 
 
 def test_evaluate_caps_the_threads_of_both_measurements(tmp_path, monkeypatch, capsys):

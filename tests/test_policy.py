@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 from conftest import TINY_REPO_ID
@@ -84,6 +85,7 @@ def test_plugin_is_found_by_lerobots_discovery():
         ({"use_graph": False, "inference_masks": "none"}, "keypoint_masks=true"),
         ({"keypoint_masks": False, "inference_masks": "pick_only"}, "keypoint_masks=true"),
         ({"test_time_augmentation": "flips"}, "test_time_augmentation must be one of"),
+        ({"place_source": "oracle"}, "place_source must be one of"),
     ],
 )
 def test_invalid_config_values_are_rejected(kwargs, message):
@@ -251,6 +253,91 @@ def test_test_time_augmentation_averages_views_and_applies_to_a_loaded_policy(tm
     loaded.config.test_time_augmentation = "sideways"
     with pytest.raises(ValueError, match="test_time_augmentation must be one of"):
         loaded.select_action(batch)
+
+
+def _rendered_batch() -> dict[str, torch.Tensor]:
+    """One rope and one ring observation of the env as a policy batch (real object pixels)."""
+    import gymnasium as gym
+
+    obs = []
+    for task, seed in (("Rope-v0", 5), ("RopeRing-v0", 6)):
+        env = gym.make(f"gym_deformable/{task}", disable_env_checker=True)
+        obs.append(env.reset(seed=seed)[0])
+        env.close()
+
+    def images(key):
+        return torch.stack([torch.from_numpy(o["pixels"][key]).permute(2, 0, 1).float() / 255 for o in obs])
+
+    return {
+        "observation.images.top": images("top"),
+        "observation.images.goal": images("goal"),
+        "observation.environment_state": torch.stack(
+            [torch.from_numpy(o["environment_state"]).float() for o in obs]
+        ),
+    }
+
+
+def test_chain_place_source_keeps_the_pick_and_carries_it_along_the_object(tmp_path):
+    from lerobot_graph_transporter.model.chain import chain_place
+
+    torch.manual_seed(0)
+    policy = GraphTransporterPolicy(small_config())
+    policy.eval()
+    batch = _rendered_batch()
+    by_model = policy.select_action(batch)
+    policy.save_pretrained(tmp_path / "ckpt")
+    loaded = GraphTransporterPolicy.from_pretrained(tmp_path / "ckpt")
+    loaded.eval()
+    assert loaded.config.place_source == "model"
+    loaded.config.place_source = "chain"  # read at every call, as evaluate sets it
+    by_chain = loaded.select_action(batch)
+    assert torch.equal(by_chain[:, :2], by_model[:, :2])  # the pick is the model's
+    assert not torch.allclose(by_chain[:, 2:], by_model[:, 2:])
+    for i, closed in enumerate((False, True)):
+        pick_rc = table_to_pixel_index(by_model[i : i + 1, :2], SIZE, SIZE)[0].numpy()
+        expected = chain_place(
+            batch["observation.images.top"][i].permute(1, 2, 0).numpy(),
+            batch["observation.images.goal"][i].permute(1, 2, 0).numpy(),
+            pick_rc,
+            closed=closed,
+            count=24 if not closed else 32,
+        )
+        place_rc = table_to_pixel_index(by_chain[i : i + 1, 2:], SIZE, SIZE)[0].numpy()
+        assert (place_rc == np.floor(expected)).all()
+    del batch["observation.environment_state"]
+    with pytest.raises(KeyError, match="object's kind"):
+        loaded.select_action(batch)
+    loaded.config.place_source = "keypoints"
+    with pytest.raises(ValueError, match="place_source must be one of"):
+        loaded.select_action(_rendered_batch())
+
+
+def test_chain_channels_train_and_warm_start_from_a_checkpoint_without_them(tmp_path):
+    torch.manual_seed(0)
+    plain = GraphTransporterPolicy(small_config())
+    plain.eval()
+    batch = _rendered_batch()
+    plain.save_pretrained(tmp_path / "plain")
+    # the same checkpoint, loaded with four more input maps: acts exactly as before
+    config = GraphTransporterConfig.from_pretrained(tmp_path / "plain")
+    config.chain_channels = True
+    widened = GraphTransporterPolicy.from_pretrained(tmp_path / "plain", config=config)
+    widened.eval()
+    stem = widened.net.pick_fcn.stem[0].weight
+    assert stem.shape[1] == 10 and stem[:, 6:].abs().max() == 0
+    assert torch.equal(widened.select_action(batch), plain.select_action(batch))
+    # the maps reach the nets and are trained through: the new weights move off zero
+    widened.train()
+    batch["action"] = plain.select_action(batch)
+    loss, _ = widened.forward(batch)
+    loss.backward()
+    assert widened.net.query_fcn.stem[0].weight.grad[:, 6:].abs().sum() > 0
+    # a checkpoint that has them round-trips
+    widened.save_pretrained(tmp_path / "chain")
+    again = GraphTransporterPolicy.from_pretrained(tmp_path / "chain")
+    assert again.config.chain_channels and again.net.key_fcn.stem[0].weight.shape[1] == 10
+    with pytest.raises(ValueError, match="extra input maps"):
+        again.net.feature_maps(batch["observation.images.top"], batch["observation.images.goal"])
 
 
 def test_offset_ablation_keeps_the_masks_and_drops_the_encoders(tmp_path):

@@ -53,14 +53,15 @@ def evaluate_checkpoint(
     inference_masks: str | None = None,
     test_time_augmentation: str | None = None,
     threads: int | None = None,
+    place_source: str | None = None,
 ) -> dict[str, dict]:
     """``{object: {e_pick, e_place, n_frames, success_rate, n_tasks, ...}}`` for rope and ring.
 
     ``imitation_cache`` is a JSON file and ``eval_dir / <object>`` lerobot-eval's output folder;
     what exists is reused. ``spent(stage, seconds)`` is told the time of each part that ran.
-    ``inference_masks`` and ``test_time_augmentation`` override the checkpoint's settings in both
-    measurements (None keeps them). ``threads`` caps torch's CPU threads in both (None: all cores),
-    so that evaluations run side by side do not fight over the cores.
+    ``inference_masks``, ``test_time_augmentation`` and ``place_source`` override the checkpoint's
+    settings in both measurements (None keeps them). ``threads`` caps torch's CPU threads in both
+    (None: all cores), so that evaluations run side by side do not fight over the cores.
     """
     if eval_episodes < 1:
         raise ValueError(f"eval_episodes must be >= 1, got {eval_episodes}")
@@ -81,6 +82,7 @@ def evaluate_checkpoint(
                 progress=progress,
                 inference_masks=inference_masks,
                 test_time_augmentation=test_time_augmentation,
+                place_source=place_source,
             )
         imitation_cache.parent.mkdir(parents=True, exist_ok=True)
         imitation_cache.write_text(json.dumps(errors, indent=2))
@@ -92,6 +94,7 @@ def evaluate_checkpoint(
         for name, value in (
             ("inference_masks", inference_masks),
             ("test_time_augmentation", test_time_augmentation),
+            ("place_source", place_source),
         )
         if value is not None
     }

@@ -24,6 +24,7 @@ def _cmd_imitation(args: argparse.Namespace) -> int:
         args.device,
         inference_masks=args.inference_masks,
         test_time_augmentation=args.test_time_augmentation,
+        place_source=args.place_source,
     )
     print(f"| object | e_pick | e_place | frames ({args.split}) |\n|---|---|---|---|")
     for obj, e in errors.items():
@@ -41,6 +42,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     suffix = "" if args.inference_masks is None else f"_masks_{args.inference_masks}"
     if args.test_time_augmentation is not None:
         suffix += f"_tta_{args.test_time_augmentation}"
+    if args.place_source is not None:
+        suffix += f"_place_{args.place_source}"
     measured = evaluate_checkpoint(
         args.policy_path,
         args.dataset_root,
@@ -55,6 +58,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         inference_masks=args.inference_masks,
         test_time_augmentation=args.test_time_augmentation,
         threads=args.threads,
+        place_source=args.place_source,
     )
     lines = [
         "| object | e_pick | e_place | success | 95 % CI | tasks | mean actions (successful) |",
@@ -78,6 +82,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
                 "eval_batch_size": args.eval_batch_size,
                 "inference_masks": args.inference_masks,
                 "test_time_augmentation": args.test_time_augmentation,
+                "place_source": args.place_source,
                 "threads": args.threads,
                 **measured,
             },
@@ -277,6 +282,7 @@ def _add_inference_arguments(p: argparse.ArgumentParser) -> None:
     """Inference-time settings that replace the checkpoint's (imitation and evaluate)."""
     from lerobot_graph_transporter.configuration_graph_transporter import (
         INFERENCE_MASKS,
+        PLACE_SOURCES,
         TEST_TIME_AUGMENTATIONS,
     )
 
@@ -295,6 +301,15 @@ def _add_inference_arguments(p: argparse.ArgumentParser) -> None:
         choices=TEST_TIME_AUGMENTATIONS,
         help="average the pick and place maps over the images turned by quarter turns (rotations, 4 "
         "forward passes per action) and also mirrored (dihedral, 8); default: the checkpoint's setting",
+    )
+    p.add_argument(
+        "--policy.place_source",
+        dest="place_source",
+        default=None,
+        choices=PLACE_SOURCES,
+        help="where the place comes from: the model's place map (model) or the pick carried along the "
+        "object from the current to the goal image (chain; not in the paper, docs/benchmarks.md "
+        "section 3); default: the checkpoint's setting",
     )
 
 

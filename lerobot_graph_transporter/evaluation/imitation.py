@@ -17,10 +17,11 @@ def load_policy(
     device: str = "cpu",
     inference_masks: str | None = None,
     test_time_augmentation: str | None = None,
+    place_source: str | None = None,
 ):
     """A checkpoint folder (``.../pretrained_model``) or a Hub repo id, with its pre- and
     postprocessor (the latter turns the policy's output into env actions). ``inference_masks``
-    and ``test_time_augmentation`` replace the checkpoint's settings (see
+    ``test_time_augmentation`` and ``place_source`` replace the checkpoint's settings (see
     ``GraphTransporterConfig``); None keeps them."""
     from lerobot.policies.factory import make_pre_post_processors
 
@@ -34,6 +35,9 @@ def load_policy(
     if test_time_augmentation is not None:
         policy.config.test_time_augmentation = test_time_augmentation
         policy.config.validate_test_time_augmentation()
+    if place_source is not None:
+        policy.config.place_source = place_source
+        policy.config.validate_place_source()
     policy.to(device).eval()
     preprocessor, postprocessor = make_pre_post_processors(
         policy.config,
@@ -54,6 +58,7 @@ def evaluate_imitation(
     progress: bool = True,
     inference_masks: str | None = None,
     test_time_augmentation: str | None = None,
+    place_source: str | None = None,
 ) -> dict[str, dict[str, float]]:
     """``{object: {"e_pick", "e_place", "n_frames"}}`` over every frame of the split."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -63,10 +68,10 @@ def evaluate_imitation(
     episode_object = {e["episode_index"]: e["object"] for e in sidecar["episodes"] if e["split"] == split}
     if not episode_object:
         raise ValueError(f"{root} has no episodes in split {split!r}")
-    policy, preprocessor, _ = load_policy(policy_path, device, inference_masks, test_time_augmentation)
-    dataset = LeRobotDataset(
-        repo_id, root=root, episodes=sorted(episode_object), video_backend=VIDEO_BACKEND
+    policy, preprocessor, _ = load_policy(
+        policy_path, device, inference_masks, test_time_augmentation, place_source
     )
+    dataset = LeRobotDataset(repo_id, root=root, episodes=sorted(episode_object), video_backend=VIDEO_BACKEND)
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
     errors: dict[str, dict[str, list[np.ndarray]]] = {}
     for batch in tqdm(loader, desc=f"imitation error ({split})", disable=not progress):

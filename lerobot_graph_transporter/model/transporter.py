@@ -140,7 +140,9 @@ class GraphTransporterNet(nn.Module):
     graph offset K_g - K_t, with no graph encoders at all. Together they tell which of the two
     parts of the graph model moves its results. ``shared_encoder=True`` (not in the paper) encodes
     both graphs with one encoder (``encoder_t``; ``encoder_g`` is None), so K_g - K_t vanishes
-    when the two graphs are equal and has no part common to every frame.
+    when the two graphs are equal and has no part common to every frame. ``extra_channels``
+    (not in the paper) are maps stacked onto the two images at the FCNs' input (the policy's
+    ``chain_channels``: how far along the object each pixel is, ``model.chain.fraction_maps``).
     """
 
     def __init__(
@@ -159,8 +161,10 @@ class GraphTransporterNet(nn.Module):
         use_masks: bool = True,
         use_offset: bool = True,
         shared_encoder: bool = False,
+        extra_channels: int = 0,
     ) -> None:
         super().__init__()
+        self.extra_channels = extra_channels
         self.num_keypoints = num_keypoints
         self.pick_relative_graph = pick_relative_graph
         self.use_masks = use_masks and use_graph  # the baseline has no keypoints to mask with
@@ -169,7 +173,7 @@ class GraphTransporterNet(nn.Module):
         self.crop_size = crop_size
         self.mask_inv_std = mask_inv_std
         self.use_graph = use_graph
-        in_ch = 2 * image_channels
+        in_ch = 2 * image_channels + extra_channels
         self.pick_fcn = FCN(in_ch, 1, fcn_width, fcn_depth)
         self.query_fcn = FCN(in_ch, kernel_channels, fcn_width, fcn_depth)
         self.key_fcn = FCN(in_ch, kernel_channels, fcn_width, fcn_depth)
@@ -183,11 +187,20 @@ class GraphTransporterNet(nn.Module):
             self.encoder_g = None
 
     # -- pieces, public so a policy or a test can use them one at a time -------------------
-    def feature_maps(self, current: Tensor, goal: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """Raw (B, H, W) pick map and (B, C, H, W) query and key maps of the stacked images."""
+    def feature_maps(
+        self, current: Tensor, goal: Tensor, extra: Tensor | None = None
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """Raw (B, H, W) pick map and (B, C, H, W) query and key maps of the stacked images (and
+        the ``extra_channels`` maps, (B, E, H, W), when the net has them)."""
         if current.shape != goal.shape:
             raise ValueError(f"current {tuple(current.shape)} and goal {tuple(goal.shape)} differ")
-        x = torch.cat([current, goal], dim=1)
+        given = 0 if extra is None else extra.shape[1]
+        if given != self.extra_channels or (extra is not None and extra.shape[2:] != current.shape[2:]):
+            raise ValueError(
+                f"this net takes {self.extra_channels} extra input maps of the images' size, got "
+                f"{'none' if extra is None else tuple(extra.shape)}"
+            )
+        x = torch.cat([current, goal] + ([] if extra is None else [extra.to(current.dtype)]), dim=1)
         return self.pick_fcn(x)[:, 0], self.query_fcn(x), self.key_fcn(x)
 
     def _require(self, kp: Tensor | None, name: str) -> Tensor:
@@ -251,12 +264,13 @@ class GraphTransporterNet(nn.Module):
         kp_current: Tensor | None,
         kp_goal: Tensor | None,
         pick_rc: Tensor,
+        extra: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
         """(B, 3, H, W) x2, keypoints, (B, 2) long pick pixel -> (B, H, W) pick, place logits.
 
         ``pick_rc`` is the oracle pick during training (teacher forcing); see ``predict``.
         """
-        pick_map, query, key = self.feature_maps(current, goal)
+        pick_map, query, key = self.feature_maps(current, goal, extra)
         pick = self.pick_logits(pick_map, kp_current)
         place = self.place_logits(query, key, pick_rc, kp_current, kp_goal)
         return pick, place
@@ -271,6 +285,7 @@ class GraphTransporterNet(nn.Module):
         pick_mask: bool = True,
         place_mask: bool = True,
         symmetries: Sequence[Symmetry] = SYMMETRIES["none"],
+        extra: Tensor | None = None,
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """Greedy inference: argmax pick, then place given that pick (FCNs run once).
 
@@ -282,7 +297,7 @@ class GraphTransporterNet(nn.Module):
         Returns (pick_rc, place_rc) as (B, 2) long (row, col) and the two (B, H, W) logit maps.
         """
         if tuple(symmetries) == SYMMETRIES["none"]:
-            pick_map, query, key = self.feature_maps(current, goal)
+            pick_map, query, key = self.feature_maps(current, goal, extra)
             pick = self.pick_logits(pick_map, kp_current, masked=pick_mask)
             pick_rc = argmax_rc(pick)
             place = self.place_logits(query, key, pick_rc, kp_current, kp_goal, masked=place_mask)
@@ -301,7 +316,9 @@ class GraphTransporterNet(nn.Module):
         kp_current_v = stacked(kp_current, transform_points)
         kp_goal_v = stacked(kp_goal, transform_points)
         pick_map, query, key = self.feature_maps(
-            stacked(current, transform_images), stacked(goal, transform_images)
+            stacked(current, transform_images),
+            stacked(goal, transform_images),
+            stacked(extra, transform_images),
         )
         pick = mean_probability(self.pick_logits(pick_map, kp_current_v, masked=pick_mask))
         pick_rc = argmax_rc(pick)

@@ -1,0 +1,279 @@
+"""Keypoints read as a chain: where a picked point of the object should go on the goal.
+
+Keypoints are an unordered set, so neither the place crop nor the paper's graph term says how
+far along the rope a picked bead is, and on shapes with corners (the rope's L, V, N) that is
+what decides its target. Here the keypoints of each image are ordered into the shortest open
+path (rope) or closed tour (ring), both chains are parametrised by arc length, the goal chain
+is read in the direction (and, for a ring, from the start) that lies closest to the current
+one, the same best-correspondence rule as the oracle's, and a pick point is carried from its
+position along the current chain to the same position along the goal chain.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "ChainTransfer",
+    "chain_action",
+    "chain_order",
+    "chain_place",
+    "object_points",
+    "resample_chain",
+    "smooth_chain",
+    "transfer_point",
+]
+
+_SAMPLES = 64
+
+
+def _path_length(points: np.ndarray, order: np.ndarray, closed: bool) -> float:
+    p = points[order]
+    length = float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
+    if closed:
+        length += float(np.linalg.norm(p[-1] - p[0]))
+    return length
+
+
+def _two_opt(dist: np.ndarray, order: list[int], closed: bool) -> list[int]:
+    """Reverse stretches of the path while that shortens it (a local optimum)."""
+    n = len(order)
+    improved = True
+    while improved:
+        improved = False
+        for i in range(1 if closed else 0, n - 1):
+            for j in range(i + 1, n):
+                before = dist[order[i - 1], order[i]] if (i > 0) else 0.0
+                after_end = j + 1 if j + 1 < n else (0 if closed else None)
+                after = dist[order[j], order[after_end]] if after_end is not None else 0.0
+                new_before = dist[order[i - 1], order[j]] if (i > 0) else 0.0
+                new_after = dist[order[i], order[after_end]] if after_end is not None else 0.0
+                if new_before + new_after < before + after - 1e-12:
+                    order[i : j + 1] = order[i : j + 1][::-1]
+                    improved = True
+    return order
+
+
+def chain_order(points: np.ndarray, closed: bool, starts: int | None = None) -> np.ndarray:
+    """Visiting order of ``(K, 2)`` points along a short open path (``closed=False``) or closed
+    tour: the nearest-neighbour walk from every point (or from the first ``starts`` points only),
+    each improved by 2-opt, the shortest kept."""
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 2 or len(points) < 2:
+        raise ValueError(f"points must be (K >= 2, 2), got {points.shape}")
+    n = len(points)
+    dist = np.linalg.norm(points[:, None] - points[None], axis=-1)
+    best, best_length = None, np.inf
+    for start in range(n if starts is None else min(starts, n)):
+        order, free = [start], np.ones(n, dtype=bool)
+        free[start] = False
+        for _ in range(n - 1):
+            nxt = int(np.argmin(np.where(free, dist[order[-1]], np.inf)))
+            order.append(nxt)
+            free[nxt] = False
+        candidate = np.array(_two_opt(dist, order, closed))
+        length = _path_length(points, candidate, closed)
+        if length < best_length - 1e-12:
+            best, best_length = candidate, length
+    assert best is not None
+    return best
+
+
+def smooth_chain(chain: np.ndarray, closed: bool) -> np.ndarray:
+    """One pass of the (1/4, 1/2, 1/4) filter along the chain (an open chain keeps its ends).
+
+    Points spread over an object a few pixels wide zigzag across it, which lengthens the chain
+    unevenly and skews arc-length positions; one pass removes most of that while rounding corners
+    little (on rendered L, V and N goals one pass halved the worst transfer error, more passes
+    raised it again)."""
+    if closed:
+        return 0.25 * np.roll(chain, 1, axis=0) + 0.5 * chain + 0.25 * np.roll(chain, -1, axis=0)
+    out = chain.copy()
+    out[1:-1] = 0.25 * chain[:-2] + 0.5 * chain[1:-1] + 0.25 * chain[2:]
+    return out
+
+
+def resample_chain(chain: np.ndarray, closed: bool, samples: int = _SAMPLES) -> np.ndarray:
+    """``samples`` points evenly spaced in arc length along an ordered chain (a closed chain
+    returns to its start but the start is not repeated)."""
+    pts = np.concatenate([chain, chain[:1]]) if closed else chain
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    total = cum[-1]
+    if total <= 0:
+        return np.repeat(chain[:1], samples, axis=0)
+    s = np.linspace(0.0, total, samples, endpoint=not closed)
+    return np.stack([np.interp(s, cum, pts[:, d]) for d in range(2)], axis=1)
+
+
+def _project(chain: np.ndarray, closed: bool, point: np.ndarray) -> float:
+    """Arc-length fraction in [0, 1) (closed) or [0, 1] (open) of the chain point nearest ``point``."""
+    pts = np.concatenate([chain, chain[:1]]) if closed else chain
+    a, b = pts[:-1], pts[1:]
+    ab = b - a
+    denom = np.maximum((ab**2).sum(axis=1), 1e-18)
+    t = np.clip(((point - a) * ab).sum(axis=1) / denom, 0.0, 1.0)
+    nearest = a + t[:, None] * ab
+    k = int(np.argmin(np.linalg.norm(nearest - point, axis=1)))
+    seg = np.linalg.norm(ab, axis=1)
+    total = seg.sum()
+    if total <= 0:
+        return 0.0
+    return float((seg[:k].sum() + t[k] * seg[k]) / total)
+
+
+def _point_at(chain: np.ndarray, closed: bool, fraction: float) -> np.ndarray:
+    pts = np.concatenate([chain, chain[:1]]) if closed else chain
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    s = (fraction % 1.0 if closed else np.clip(fraction, 0.0, 1.0)) * cum[-1]
+    return np.array([np.interp(s, cum, pts[:, d]) for d in range(2)])
+
+
+class ChainTransfer:
+    """The current and goal points as aligned chains; ``__call__`` maps a current point to its
+    goal position (same units as the points). ``smooth`` applies ``smooth_chain`` to both chains
+    (for points spread over the object's pixels; exact bead or keypoint positions need none);
+    ``starts`` is ``chain_order``'s."""
+
+    def __init__(
+        self,
+        current: np.ndarray,
+        goal: np.ndarray,
+        closed: bool,
+        smooth: bool = False,
+        starts: int | None = None,
+    ) -> None:
+        current = np.asarray(current, dtype=np.float64)
+        goal = np.asarray(goal, dtype=np.float64)
+        self.closed = closed
+        self.current = current[chain_order(current, closed, starts)]
+        goal_chain = goal[chain_order(goal, closed, starts)]
+        if smooth:
+            self.current, goal_chain = smooth_chain(self.current, closed), smooth_chain(goal_chain, closed)
+        c = resample_chain(self.current, closed)
+        # Read the goal in the direction (and from the start, for a ring) closest to the current
+        # chain under the sample-wise correspondence: the oracle's rule, on chains.
+        best = np.inf
+        for chain in (goal_chain, goal_chain[::-1]):
+            g = resample_chain(chain, closed)
+            for k in range(len(g)) if closed else [0]:
+                error = float(np.linalg.norm(c - np.roll(g, -k, axis=0), axis=1).mean())
+                if error < best - 1e-12:
+                    best, self.goal, self.shift = error, chain, k / len(g)
+        self.alignment_error = best
+
+    def fraction(self, point: np.ndarray) -> float:
+        """Arc-length fraction of ``point``'s projection on the current chain."""
+        return _project(self.current, self.closed, np.asarray(point, dtype=np.float64))
+
+    def __call__(self, point: np.ndarray) -> np.ndarray:
+        return _point_at(self.goal, self.closed, self.fraction(point) + self.shift)
+
+
+def transfer_point(current: np.ndarray, goal: np.ndarray, point: np.ndarray, closed: bool) -> np.ndarray:
+    """Goal position of ``point`` (on the current object) by arc length; see ``ChainTransfer``."""
+    return ChainTransfer(current, goal, closed)(point)
+
+
+# An object pixel is a saturated one: the rope (red) and the ring (blue) against the grey table
+# (channel spread 11 / 255). gym_deformable's colours; a scene with other colours needs its own.
+SATURATION_THRESHOLD: float = 60 / 255
+
+
+def object_points(image: np.ndarray, count: int) -> np.ndarray:
+    """``count`` pixel centres ``(row, col)`` spread over the object's pixels of a ``(H, W, 3)``
+    RGB image in [0, 1] by farthest-point sampling (from the top-most pixel, so deterministic);
+    fewer if the object has fewer pixels."""
+    if image.ndim != 3 or image.shape[-1] != 3:
+        raise ValueError(f"image must be (H, W, 3), got {image.shape}")
+    pixels = np.argwhere(image.max(axis=-1) - image.min(axis=-1) > SATURATION_THRESHOLD) + 0.5
+    if len(pixels) <= count:
+        return pixels
+    chosen = [int(np.argmin(pixels[:, 0]))]
+    nearest = np.linalg.norm(pixels - pixels[chosen[0]], axis=1)
+    for _ in range(count - 1):
+        chosen.append(int(np.argmax(nearest)))
+        nearest = np.minimum(nearest, np.linalg.norm(pixels - pixels[chosen[-1]], axis=1))
+    return pixels[chosen]
+
+
+def chain_place(
+    current: np.ndarray, goal: np.ndarray, pick_rc: np.ndarray, closed: bool, count: int
+) -> np.ndarray | None:
+    """Place pixel (float row, col) for a pick pixel's centre, carried along the object from the
+    current to the goal image (``ChainTransfer`` over ``object_points``), or None when either
+    image shows fewer than 3 object pixels."""
+    points_current, points_goal = object_points(current, count), object_points(goal, count)
+    if len(points_current) < 3 or len(points_goal) < 3:
+        return None
+    transfer = ChainTransfer(points_current, points_goal, closed, smooth=True)
+    return transfer(np.asarray(pick_rc, dtype=np.float64) + 0.5)
+
+
+def chain_action(
+    current: np.ndarray, goal: np.ndarray, closed: bool, count: int
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The paper's oracle (Algorithm 1) on image chains instead of bead positions: of the
+    current image's ``object_points``, pick the one whose chain target is farthest, and place
+    it there. Pixel (row, col) floats, or None when either image shows fewer than 3 object
+    pixels. No learning: the reference for what the geometry alone achieves."""
+    points_current, points_goal = object_points(current, count), object_points(goal, count)
+    if len(points_current) < 3 or len(points_goal) < 3:
+        return None
+    transfer = ChainTransfer(points_current, points_goal, closed, smooth=True)
+    targets = np.stack([transfer(p) for p in points_current])
+    k = int(np.argmax(np.linalg.norm(targets - points_current, axis=1)))
+    return points_current[k], targets[k]
+
+
+def _fractions(chain: np.ndarray, closed: bool, points: np.ndarray) -> np.ndarray:
+    """Arc-length fraction of each of ``points``' projections on the chain (vectorised)."""
+    pts = np.concatenate([chain, chain[:1]]) if closed else chain
+    a, ab = pts[:-1], np.diff(pts, axis=0)
+    seg = np.linalg.norm(ab, axis=1)
+    total = max(float(seg.sum()), 1e-12)
+    start = np.concatenate([[0.0], np.cumsum(seg)[:-1]])
+    t = ((points[:, None] - a[None]) * ab[None]).sum(-1) / np.maximum((ab**2).sum(-1), 1e-18)[None]
+    t = np.clip(t, 0.0, 1.0)
+    dist = np.linalg.norm(a[None] + t[..., None] * ab[None] - points[:, None], axis=-1)
+    k = dist.argmin(axis=1)
+    return (start[k] + t[np.arange(len(points)), k] * seg[k]) / total
+
+
+FRACTION_CHANNELS: int = 4
+"""``fraction_maps`` channels: cos and sin of the phase, for the current and the goal image."""
+
+
+def fraction_maps(current: np.ndarray, goal: np.ndarray, closed: bool, count: int) -> np.ndarray:
+    """``(4, H, W)`` maps of how far along the object each object pixel is, for a model's input.
+
+    Channels: cos and sin of the phase at each current-image object pixel, then the same for the
+    goal image, zero off the object; the phase is pi x the arc-length fraction for a rope (its two
+    ends apart) and 2 pi x it for a ring (no end). The goal chain is read in the direction and
+    from the start that ``ChainTransfer`` aligns to the current one, so a current pixel and the
+    goal pixel it belongs at carry the same phase: a place kernel cropped from these channels
+    correlates highest where the phases agree. All zero when an image shows fewer than 3 object
+    pixels."""
+    height, width = current.shape[:2]
+    maps = np.zeros((FRACTION_CHANNELS, height, width), dtype=np.float32)
+    points_current, points_goal = object_points(current, count), object_points(goal, count)
+    if len(points_current) < 3 or len(points_goal) < 3:
+        return maps
+    # The first points of a farthest-point sample are the object's extremes, so walks from 8 of
+    # them order it as well as from all and keep this cheap enough to run on every training sample.
+    transfer = ChainTransfer(points_current, points_goal, closed, smooth=True, starts=8)
+    scale = 2 * np.pi if closed else np.pi
+    for channel, image, chain, shift in (
+        (0, current, transfer.current, 0.0),
+        (2, goal, transfer.goal, -transfer.shift),
+    ):
+        pixels = np.argwhere(image.max(axis=-1) - image.min(axis=-1) > SATURATION_THRESHOLD)
+        phase = scale * (
+            (_fractions(chain, closed, pixels + 0.5) + shift) % 1.0
+            if closed
+            else _fractions(chain, closed, pixels + 0.5)
+        )
+        maps[channel, pixels[:, 0], pixels[:, 1]] = np.cos(phase)
+        maps[channel + 1, pixels[:, 0], pixels[:, 1]] = np.sin(phase)
+    return maps

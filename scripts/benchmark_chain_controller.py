@@ -1,0 +1,116 @@
+"""What does geometry alone achieve? The oracle's rule on chains read from the images.
+
+``model.chain.chain_action`` orders each image's object pixels into a chain, picks the point
+farthest from its arc-length target on the goal chain and places it there: Algorithm 1 with
+image chains in place of the simulator's beads, nothing learned. This rolls it out on the
+held-out tasks ``graph-transporter evaluate`` uses (seeds from ``--seed``, one env, up to 20
+actions) and prints the success rate per object and goal shape, and the mean number of actions
+of the successful episodes. It tells how much of a policy's success with ``--policy.place_source=
+chain`` is the learned pick's.
+
+Example: ``python scripts/benchmark_chain_controller.py --episodes 100 --seed 100000
+--output docs/evaluations/chain_controller_tasks_100000.json``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import Counter
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+from gym_deformable import MAX_EPISODE_STEPS, camera
+from tqdm.auto import tqdm
+
+from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED
+from lerobot_graph_transporter.evaluation.metrics import wilson_interval
+from lerobot_graph_transporter.model.chain import chain_action
+
+TASKS = {"rope": "gym_deformable/Rope-v0", "ring": "gym_deformable/RopeRing-v0"}
+
+
+def episode(env, seed: int) -> dict:
+    """One task with the chain controller; the env's success, actions used and goal shape."""
+    obs, info = env.reset(seed=seed)
+    unwrapped = env.unwrapped
+    closed, count = unwrapped.is_ring, unwrapped.n_beads
+    actions = 0
+    while not info["is_success"] and actions < MAX_EPISODE_STEPS:
+        act = chain_action(obs["pixels"]["top"] / 255.0, obs["pixels"]["goal"] / 255.0, closed, count)
+        if act is None:  # nothing to see: count it as a failed episode
+            break
+        pick, place = (camera.pixel_to_table(rc) for rc in act)
+        obs, _, _, _, info = env.step(np.concatenate([pick, place]).astype(np.float32))
+        actions += 1
+    return {
+        "seed": seed,
+        "shape": unwrapped.task_plan.shape,
+        "success": bool(info["is_success"]),
+        "actions": actions,
+    }
+
+
+def summary(results: dict[str, list[dict]], seed: int) -> dict:
+    """``graph-transporter evaluate``'s summary.json layout (without the imitation errors)."""
+    out: dict = {"controller": "model.chain.chain_action", "seed": seed}
+    for obj, episodes in results.items():
+        solved = [e for e in episodes if e["success"]]
+        out[obj] = {
+            "n_tasks": len(episodes),
+            "successes": len(solved),
+            "success_rate": len(solved) / len(episodes),
+            "mean_actions_successful": float(np.mean([e["actions"] for e in solved])) if solved else None,
+            "episode_successes": [e["success"] for e in episodes],
+            "episode_actions": [float(e["actions"]) for e in episodes],
+            "episode_shapes": [e["shape"] for e in episodes],
+        }
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--episodes", type=int, default=100, help="held-out tasks per object")
+    parser.add_argument("--seed", type=int, default=EVAL_SEED, help="seed of the first task")
+    parser.add_argument("--objects", nargs="+", default=list(TASKS), choices=list(TASKS))
+    parser.add_argument(
+        "--output",
+        type=Path,
+        help="also write the outcomes as JSON in graph-transporter evaluate's summary format (per "
+        "object: successes, episode_successes, episode_actions, ...; plus each episode's goal shape), "
+        "so that graph-transporter compare, scripts/pool_seeds.py and scripts/success_by_shape.py read it",
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        parser.error("--episodes must be >= 1")
+    results = {}
+    for obj in args.objects:
+        env = gym.make(TASKS[obj], disable_env_checker=True)
+        episodes = [
+            episode(env, args.seed + i)
+            for i in tqdm(range(args.episodes), desc=f"chain controller, {obj}", disable=args.no_progress)
+        ]
+        env.close()
+        results[obj] = episodes
+        solved = [e for e in episodes if e["success"]]
+        lo, hi = wilson_interval(len(solved), len(episodes))
+        mean_actions = np.mean([e["actions"] for e in solved]) if solved else float("nan")
+        print(
+            f"{obj}: {len(solved)} / {len(episodes)} solved ({100 * lo:.0f}-{100 * hi:.0f} %), "
+            f"{mean_actions:.1f} actions when solved"
+        )
+        tasks, wins = Counter(e["shape"] for e in episodes), Counter(e["shape"] for e in solved)
+        print("  " + ", ".join(f"{shape} {wins[shape]}/{n}" for shape, n in sorted(tasks.items())))
+    if args.output:
+        args.output.parent.mkdir(parents=True, exist_ok=True)
+        args.output.write_text(json.dumps(summary(results, args.seed), indent=2))
+        print(f"written to {args.output}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

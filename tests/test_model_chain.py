@@ -1,0 +1,174 @@
+"""The chain transfer: keypoints or object pixels ordered along the object, and a pick carried
+from the current to the goal configuration by arc length."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gym_deformable import camera, tasks
+from gym_deformable.oracle import best_correspondence
+
+from lerobot_graph_transporter.model.chain import (
+    ChainTransfer,
+    chain_action,
+    chain_order,
+    chain_place,
+    object_points,
+)
+
+CENTRE = camera.WORKSPACE_BOUNDS.mean(axis=1)
+
+
+def _same_chain(order: np.ndarray, n: int, closed: bool) -> bool:
+    """Whether ``order`` visits 0..n-1 along the chain (either way; any start if closed)."""
+    steps = np.diff(np.concatenate([order, order[:1]]) if closed else order) % n
+    return bool(np.all(steps == 1) or np.all(steps == n - 1))
+
+
+@pytest.mark.parametrize("shape", ["line", "L", "V", "N"])
+def test_shuffled_rope_points_are_put_back_in_order(shape):
+    points = tasks.rope_template(shape)
+    perm = np.random.default_rng(0).permutation(len(points))
+    assert _same_chain(perm[chain_order(points[perm], closed=False)], len(points), closed=False)
+
+
+@pytest.mark.parametrize("shape", ["circle", "square"])
+def test_shuffled_ring_points_are_put_back_in_order(shape):
+    points = tasks.ring_template(shape)
+    perm = np.random.default_rng(1).permutation(len(points))
+    assert _same_chain(perm[chain_order(points[perm], closed=True)], len(points), closed=True)
+
+
+def test_a_bead_of_a_line_is_carried_to_its_place_on_an_n():
+    line = tasks.rope_template("line") + CENTRE
+    goal = tasks.rotate(tasks.rope_template("N"), 0.7) + CENTRE + [0.05, -0.03]
+    rng = np.random.default_rng(2)
+    transfer = ChainTransfer(line[rng.permutation(24)], goal[rng.permutation(24)], closed=False)
+    perm = best_correspondence(line, goal, is_ring=False)  # goal k <- current perm[k]
+    errors = [np.linalg.norm(transfer(line[perm[k]]) - goal[k]) for k in range(24)]
+    assert max(errors) < 0.3 * tasks.BEAD_SPACING
+    # the nearest point of the N is far from the right one for middle beads: the test has teeth
+    nearest = [np.linalg.norm(goal - line[perm[k]], axis=1).min() for k in range(24)]
+    assert max(nearest) > 3 * tasks.BEAD_SPACING
+
+
+def test_a_ring_bead_is_carried_under_the_best_shift_and_direction():
+    ring = tasks.ring_template("circle") + CENTRE
+    goal = np.roll(tasks.ring_template("square")[::-1], 7, axis=0) + CENTRE + [0.01, 0.0]
+    transfer = ChainTransfer(ring, goal, closed=True)
+    perm = best_correspondence(ring, goal, is_ring=True)
+    errors = np.array([np.linalg.norm(transfer(ring[perm[k]]) - goal[k]) for k in range(len(goal))])
+    assert errors.mean() < 0.5 * tasks.BEAD_SPACING
+
+
+def test_object_points_lie_on_the_saturated_pixels_and_are_deterministic():
+    image = np.full((32, 32, 3), 0.8)
+    image[10:13, 4:28] = [0.85, 0.25, 0.10]  # a red bar on a grey table
+    points = object_points(image, 8)
+    assert points.shape == (8, 2) and len(np.unique(points, axis=0)) == 8
+    assert np.all((points[:, 0] > 10) & (points[:, 0] < 13) & (points[:, 1] > 4) & (points[:, 1] < 28))
+    assert np.array_equal(points, object_points(image.copy(), 8))
+    assert np.ptp(points[:, 1]) > 20  # spread over the bar, not bunched
+    assert len(object_points(image, 500)) == 3 * 24  # fewer pixels than asked: all of them
+    assert chain_place(np.full((32, 32, 3), 0.8), image, np.array([11, 5]), False, 8) is None
+
+
+def test_chain_place_from_rendered_images_finds_the_picked_beads_target():
+    env = gym.make("gym_deformable/Rope-v0", disable_env_checker=True)
+    start = tasks.rope_template("line") + CENTRE
+    goal = tasks.rotate(tasks.rope_template("N"), 0.4) + CENTRE + [0.06, 0.04]
+    obs, _ = env.reset(seed=0, options={"initial_xy": start, "goal_xy": goal})
+    current = env.unwrapped.chain.xy()
+    perm = best_correspondence(current, env.unwrapped.goal_xy, is_ring=False)
+    errors = []
+    for k in (3, 8, 12, 16, 20):
+        pick_rc = np.floor(camera.table_to_pixel(current[perm[k]])).astype(int)
+        place_rc = chain_place(
+            obs["pixels"]["top"] / 255.0, obs["pixels"]["goal"] / 255.0, pick_rc, closed=False, count=24
+        )
+        errors.append(np.linalg.norm(camera.pixel_to_table(place_rc) - env.unwrapped.goal_xy[k]))
+    env.close()
+    assert np.median(errors) < 0.6 * tasks.BEAD_SPACING, errors
+
+
+def test_the_chain_controller_solves_a_line_to_v_task_and_the_script_reports_it(tmp_path, capsys):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "benchmark_chain_controller.py"
+    spec = importlib.util.spec_from_file_location("benchmark_chain_controller", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+
+    env = gym.make("gym_deformable/Rope-v0", disable_env_checker=True)
+    start = tasks.rope_template("line") + CENTRE
+    goal = tasks.rotate(tasks.rope_template("V"), 1.0) + CENTRE + [0.04, 0.02]
+    obs, info = env.reset(seed=0, options={"initial_xy": start, "goal_xy": goal})
+    first = info["distance"]
+    for _ in range(12):
+        pick, place = chain_action(obs["pixels"]["top"] / 255.0, obs["pixels"]["goal"] / 255.0, False, 24)
+        action = np.concatenate([camera.pixel_to_table(pick), camera.pixel_to_table(place)])
+        obs, _, solved, _, info = env.step(action.astype(np.float32))
+        if solved:
+            break
+    env.close()
+    assert first > 0.05 and info["is_success"], (first, info["distance"])
+
+    out = tmp_path / "chain.json"
+    assert script.main(["--episodes", "2", "--seed", "7", "--output", str(out), "--no-progress"]) == 0
+    from lerobot_graph_transporter.evaluation.commands import load_run
+
+    payload = load_run("chain", out)  # the summary format the comparison tools read
+    assert payload["seed"] == 7
+    printed = capsys.readouterr().out
+    for obj in ("rope", "ring"):
+        run = payload[obj]
+        assert run["n_tasks"] == 2 and len(run["episode_successes"]) == 2
+        assert f"{obj}: {sum(run['episode_successes'])} / 2 solved" in printed
+        assert all(0 <= a <= 20 for a in run["episode_actions"])
+    env = gym.make("gym_deformable/RopeRing-v0", disable_env_checker=True)
+    env.reset(seed=8)
+    assert payload["ring"]["episode_shapes"][1] == env.unwrapped.task_plan.shape
+    env.close()
+
+
+def test_fraction_maps_give_a_bead_and_its_goal_place_the_same_phase():
+    from lerobot_graph_transporter.model.chain import fraction_maps
+
+    env = gym.make("gym_deformable/Rope-v0", disable_env_checker=True)
+    start = tasks.rope_template("line") + CENTRE
+    goal = tasks.rotate(tasks.rope_template("N"), 2.0) + CENTRE + [-0.05, 0.03]
+    obs, _ = env.reset(seed=0, options={"initial_xy": start, "goal_xy": goal})
+    current, goal_xy = env.unwrapped.chain.xy(), env.unwrapped.goal_xy
+    env.close()
+    maps = fraction_maps(obs["pixels"]["top"] / 255.0, obs["pixels"]["goal"] / 255.0, False, 24)
+    assert maps.shape == (4, 128, 128)
+    on_object = np.abs(maps[:2]).sum(0) > 0
+    assert np.allclose(np.hypot(maps[0], maps[1])[on_object], 1.0, atol=1e-5)  # unit phasors on the rope
+    assert np.abs(maps[:2, ~on_object]).max() == 0  # and zero off it
+
+    def phase(rc, channel):
+        r, c = np.floor(rc).astype(int)
+        return np.arctan2(maps[channel + 1, r, c], maps[channel, r, c])
+
+    perm = best_correspondence(current, goal_xy, is_ring=False)
+    gaps = [
+        abs(
+            np.angle(
+                np.exp(
+                    1j
+                    * (
+                        phase(camera.table_to_pixel(current[perm[k]]), 0)
+                        - phase(camera.table_to_pixel(goal_xy[k]), 2)
+                    )
+                )
+            )
+        )
+        for k in range(24)
+    ]
+    bead = np.pi / 23  # the phase between neighbouring beads of the rope
+    assert np.median(gaps) < bead and max(gaps) < 3 * bead, np.array(gaps) / bead
+    # the ends of the rope lie at opposite phases (0 and pi): the maps tell them apart
+    ends = [phase(camera.table_to_pixel(current[perm[k]]), 0) for k in (0, 23)]
+    assert abs(np.angle(np.exp(1j * (ends[0] - ends[1])))) > 0.8 * np.pi
