@@ -1,12 +1,14 @@
-"""Keypoints read as a chain: where a picked point of the object should go on the goal.
+"""The object read as a chain: where a picked point of it should go on the goal.
 
 Keypoints are an unordered set, so neither the place crop nor the paper's graph term says how
 far along the rope a picked bead is, and on shapes with corners (the rope's L, V, N) that is
-what decides its target. Here the keypoints of each image are ordered into the shortest open
-path (rope) or closed tour (ring), both chains are parametrised by arc length, the goal chain
-is read in the direction (and, for a ring, from the start) that lies closest to the current
-one, the same best-correspondence rule as the oracle's, and a pick point is carried from its
-position along the current chain to the same position along the goal chain.
+what decides its target. Here points on the object in each image (its pixels, spread by
+``object_points``; or keypoints, or beads) are ordered into the shortest open path (rope) or
+closed tour (ring), both chains are parametrised by arc length, the goal chain is read in the
+direction (and, for a ring, from the start) that lies closest to the current one, the same
+best-correspondence rule as the oracle's, and a pick point is carried from its position along
+the current chain to the same position along the goal chain (``chain_place``); the same chains
+give the oracle's whole rule (``chain_action``) and a model's input maps (``fraction_maps``).
 """
 
 from __future__ import annotations
@@ -18,10 +20,10 @@ __all__ = [
     "chain_action",
     "chain_order",
     "chain_place",
+    "fraction_maps",
     "object_points",
     "resample_chain",
     "smooth_chain",
-    "transfer_point",
 ]
 
 _SAMPLES = 64
@@ -108,18 +110,7 @@ def resample_chain(chain: np.ndarray, closed: bool, samples: int = _SAMPLES) -> 
 
 def _project(chain: np.ndarray, closed: bool, point: np.ndarray) -> float:
     """Arc-length fraction in [0, 1) (closed) or [0, 1] (open) of the chain point nearest ``point``."""
-    pts = np.concatenate([chain, chain[:1]]) if closed else chain
-    a, b = pts[:-1], pts[1:]
-    ab = b - a
-    denom = np.maximum((ab**2).sum(axis=1), 1e-18)
-    t = np.clip(((point - a) * ab).sum(axis=1) / denom, 0.0, 1.0)
-    nearest = a + t[:, None] * ab
-    k = int(np.argmin(np.linalg.norm(nearest - point, axis=1)))
-    seg = np.linalg.norm(ab, axis=1)
-    total = seg.sum()
-    if total <= 0:
-        return 0.0
-    return float((seg[:k].sum() + t[k] * seg[k]) / total)
+    return float(_fractions(chain, closed, point[None])[0])
 
 
 def _point_at(chain: np.ndarray, closed: bool, fraction: float) -> np.ndarray:
@@ -169,11 +160,6 @@ class ChainTransfer:
 
     def __call__(self, point: np.ndarray) -> np.ndarray:
         return _point_at(self.goal, self.closed, self.fraction(point) + self.shift)
-
-
-def transfer_point(current: np.ndarray, goal: np.ndarray, point: np.ndarray, closed: bool) -> np.ndarray:
-    """Goal position of ``point`` (on the current object) by arc length; see ``ChainTransfer``."""
-    return ChainTransfer(current, goal, closed)(point)
 
 
 # An object pixel is a saturated one: the rope (red) and the ring (blue) against the grey table
