@@ -373,8 +373,8 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         )
 
     def _object_kinds(self, batch: dict[str, Tensor], setting: str) -> list[tuple[bool, int]]:
-        """(closed chain?, bead count) per sample: the environment state's first two numbers
-        (gym_deformable.state), never its bead positions."""
+        """(closed chain?, bead count) per sample, from the environment state; its bead positions
+        are not used."""
         state = batch.get(self.config.env_state_key)
         if state is None:
             raise KeyError(
@@ -382,7 +382,11 @@ class GraphTransporterPolicy(PreTrainedPolicy):
                 f"which is not in the input; got {sorted(batch)}"
             )
         state = (state[:, 0] if state.dim() == 3 else state).detach().cpu().numpy()
-        return [(bool(vec[1] > 0.5), int(vec[0])) for vec in state]
+        kinds = []
+        for vec in state:
+            beads, _, is_ring = unpack_environment_state(vec)
+            kinds.append((is_ring, len(beads)))
+        return kinds
 
     @staticmethod
     def _numpy_images(*images: Tensor) -> list[np.ndarray]:

@@ -32,37 +32,30 @@ from lerobot_graph_transporter.model.chain import ChainTransfer, chain_place
 RULES = ("policy", "chain_learned_keypoints", "chain_simulator_beads", "chain_object_pixels")
 
 
-def _subsample(beads: np.ndarray, closed: bool, count: int = 16) -> np.ndarray:
-    n = len(beads)
-    idx = np.floor(np.arange(count) * n / count) if closed else np.round(np.linspace(0, n - 1, count))
-    return beads[idx.astype(int)]
-
-
-def state_errors(actor, obs: dict, env, action: np.ndarray) -> dict[str, float]:
-    """Distance (m) from the picked bead's target of each rule's place, for one state."""
+def state_errors(actor, batch: dict, obs: dict, env, action: np.ndarray) -> dict[str, float]:
+    """Distance (m) from the picked bead's target of each rule's place, for one state
+    (``batch``: the policy's input for ``obs``, ``PolicyActor.preprocess``)."""
     import torch
-    from lerobot.envs.utils import preprocess_observation
 
     from lerobot_graph_transporter.model.keypoints import keypoints_to_pixels
+    from lerobot_graph_transporter.modeling_graph_transporter import ground_truth_keypoints
 
     u = env.unwrapped
     closed, current, goal = u.is_ring, u.chain.xy(), u.goal_xy
-    batched = {
-        k: {kk: vv[None] for kk, vv in v.items()} if isinstance(v, dict) else v[None] for k, v in obs.items()
-    }
-    with torch.no_grad():
-        kp_current, kp_goal = actor.policy.keypoints(actor.preprocessor(preprocess_observation(batched)))
     size = obs["pixels"]["top"].shape[0]
-    kp_current, kp_goal = (keypoints_to_pixels(k[0], size, size).numpy() for k in (kp_current, kp_goal))
+
+    def pixels(keypoints: tuple) -> list[np.ndarray]:
+        return [keypoints_to_pixels(k[0], size, size).numpy() for k in keypoints]
+
+    with torch.no_grad():
+        kp_current, kp_goal = pixels(actor.policy.keypoints(batch))
+    state = torch.from_numpy(np.asarray(obs["environment_state"], dtype=np.float32))[None]
+    beads_current, beads_goal = pixels(ground_truth_keypoints(state, 16, size, size))
     pick = action[:2]
     perm = oracle_lib.best_correspondence(current, goal, closed)
     k = int(np.argmin(np.linalg.norm(current[perm] - pick, axis=1)))
     target, pick_px = goal[k], camera.table_to_pixel(pick)
-    on_beads = ChainTransfer(
-        camera.table_to_pixel(_subsample(current, closed)),
-        camera.table_to_pixel(_subsample(goal, closed)),
-        closed,
-    )
+    on_beads = ChainTransfer(beads_current, beads_goal, closed)
     pixels = chain_place(
         obs["pixels"]["top"] / 255.0, obs["pixels"]["goal"] / 255.0, np.floor(pick_px), closed, u.n_beads
     )
@@ -104,13 +97,14 @@ def main(argv: list[str] | None = None) -> int:
     for e in range(args.episodes):
         obs, _ = env.reset(seed=args.seed + e)
         for step in range(args.actions):
-            action = actor(obs)
+            batch = actor.preprocess(obs)
+            action = actor.act(batch)
             rows.append(
                 {
                     "seed": args.seed + e,
                     "shape": env.unwrapped.task_plan.shape,
                     "step": step,
-                    **state_errors(actor, obs, env, action),
+                    **state_errors(actor, batch, obs, env, action),
                 }
             )
             obs, _, solved, _, _ = env.step(action)

@@ -35,19 +35,26 @@ class PolicyActor:
     def reset(self) -> None:
         self.policy.reset()
 
-    def __call__(self, obs: dict) -> np.ndarray:
-        import torch
+    def preprocess(self, obs: dict) -> dict:
+        """One env observation -> the policy's input batch (batch 1)."""
         from lerobot.envs.utils import preprocess_observation
 
         batched = {
             k: {kk: vv[None] for kk, vv in v.items()} if isinstance(v, dict) else v[None]
             for k, v in obs.items()
         }
+        return self.preprocessor(preprocess_observation(batched))
+
+    def act(self, batch: dict) -> np.ndarray:
+        """A preprocessed batch of one -> the env action."""
+        import torch
+
         with torch.no_grad():
-            action = self.postprocessor(
-                self.policy.select_action(self.preprocessor(preprocess_observation(batched)))
-            )
+            action = self.postprocessor(self.policy.select_action(batch))
         return np.asarray(action[0].cpu(), dtype=np.float32)
+
+    def __call__(self, obs: dict) -> np.ndarray:
+        return self.act(self.preprocess(obs))
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,8 @@ __all__ = [
     "chain_order",
     "chain_place",
     "fraction_maps",
+    "image_transfer",
+    "object_pixels",
     "object_points",
     "resample_chain",
     "smooth_chain",
@@ -138,6 +140,7 @@ class ChainTransfer:
         current = np.asarray(current, dtype=np.float64)
         goal = np.asarray(goal, dtype=np.float64)
         self.closed = closed
+        self.points = current  # as given, before ordering and smoothing
         self.current = current[chain_order(current, closed, starts)]
         goal_chain = goal[chain_order(goal, closed, starts)]
         if smooth:
@@ -167,13 +170,18 @@ class ChainTransfer:
 SATURATION_THRESHOLD: float = 60 / 255
 
 
+def object_pixels(image: np.ndarray) -> np.ndarray:
+    """``(N, 2)`` integer (row, col) of the object's pixels of a ``(H, W, 3)`` RGB image in [0, 1]."""
+    if image.ndim != 3 or image.shape[-1] != 3:
+        raise ValueError(f"image must be (H, W, 3), got {image.shape}")
+    return np.argwhere(image.max(axis=-1) - image.min(axis=-1) > SATURATION_THRESHOLD)
+
+
 def object_points(image: np.ndarray, count: int) -> np.ndarray:
     """``count`` pixel centres ``(row, col)`` spread over the object's pixels of a ``(H, W, 3)``
     RGB image in [0, 1] by farthest-point sampling (from the top-most pixel, so deterministic);
     fewer if the object has fewer pixels."""
-    if image.ndim != 3 or image.shape[-1] != 3:
-        raise ValueError(f"image must be (H, W, 3), got {image.shape}")
-    pixels = np.argwhere(image.max(axis=-1) - image.min(axis=-1) > SATURATION_THRESHOLD) + 0.5
+    pixels = object_pixels(image) + 0.5
     if len(pixels) <= count:
         return pixels
     chosen = [int(np.argmin(pixels[:, 0]))]
@@ -184,16 +192,26 @@ def object_points(image: np.ndarray, count: int) -> np.ndarray:
     return pixels[chosen]
 
 
+def image_transfer(
+    current: np.ndarray, goal: np.ndarray, closed: bool, count: int, starts: int | None = None
+) -> ChainTransfer | None:
+    """``ChainTransfer`` over the ``object_points`` of a current and a goal image (smoothed), in
+    pixel (row, col) units, or None when either image shows fewer than 3 object pixels."""
+    points_current, points_goal = object_points(current, count), object_points(goal, count)
+    if len(points_current) < 3 or len(points_goal) < 3:
+        return None
+    return ChainTransfer(points_current, points_goal, closed, smooth=True, starts=starts)
+
+
 def chain_place(
     current: np.ndarray, goal: np.ndarray, pick_rc: np.ndarray, closed: bool, count: int
 ) -> np.ndarray | None:
     """Place pixel (float row, col) for a pick pixel's centre, carried along the object from the
-    current to the goal image (``ChainTransfer`` over ``object_points``), or None when either
-    image shows fewer than 3 object pixels."""
-    points_current, points_goal = object_points(current, count), object_points(goal, count)
-    if len(points_current) < 3 or len(points_goal) < 3:
+    current to the goal image (``image_transfer``), or None when either image shows fewer than 3
+    object pixels."""
+    transfer = image_transfer(current, goal, closed, count)
+    if transfer is None:
         return None
-    transfer = ChainTransfer(points_current, points_goal, closed, smooth=True)
     return transfer(np.asarray(pick_rc, dtype=np.float64) + 0.5)
 
 
@@ -204,13 +222,13 @@ def chain_action(
     current image's ``object_points``, pick the one whose chain target is farthest, and place
     it there. Pixel (row, col) floats, or None when either image shows fewer than 3 object
     pixels. No learning: the reference for what the geometry alone achieves."""
-    points_current, points_goal = object_points(current, count), object_points(goal, count)
-    if len(points_current) < 3 or len(points_goal) < 3:
+    transfer = image_transfer(current, goal, closed, count)
+    if transfer is None:
         return None
-    transfer = ChainTransfer(points_current, points_goal, closed, smooth=True)
-    targets = np.stack([transfer(p) for p in points_current])
-    k = int(np.argmax(np.linalg.norm(targets - points_current, axis=1)))
-    return points_current[k], targets[k]
+    points = transfer.points
+    targets = np.stack([transfer(p) for p in points])
+    k = int(np.argmax(np.linalg.norm(targets - points, axis=1)))
+    return points[k], targets[k]
 
 
 def _fractions(chain: np.ndarray, closed: bool, points: np.ndarray) -> np.ndarray:
@@ -243,23 +261,19 @@ def fraction_maps(current: np.ndarray, goal: np.ndarray, closed: bool, count: in
     pixels."""
     height, width = current.shape[:2]
     maps = np.zeros((FRACTION_CHANNELS, height, width), dtype=np.float32)
-    points_current, points_goal = object_points(current, count), object_points(goal, count)
-    if len(points_current) < 3 or len(points_goal) < 3:
-        return maps
     # The first points of a farthest-point sample are the object's extremes, so walks from 8 of
     # them order it as well as from all and keep this cheap enough to run on every training sample.
-    transfer = ChainTransfer(points_current, points_goal, closed, smooth=True, starts=8)
+    transfer = image_transfer(current, goal, closed, count, starts=8)
+    if transfer is None:
+        return maps
     scale = 2 * np.pi if closed else np.pi
     for channel, image, chain, shift in (
         (0, current, transfer.current, 0.0),
         (2, goal, transfer.goal, -transfer.shift),
     ):
-        pixels = np.argwhere(image.max(axis=-1) - image.min(axis=-1) > SATURATION_THRESHOLD)
-        phase = scale * (
-            (_fractions(chain, closed, pixels + 0.5) + shift) % 1.0
-            if closed
-            else _fractions(chain, closed, pixels + 0.5)
-        )
+        pixels = object_pixels(image)
+        fraction = _fractions(chain, closed, pixels + 0.5)
+        phase = scale * ((fraction + shift) % 1.0 if closed else fraction)
         maps[channel, pixels[:, 0], pixels[:, 1]] = np.cos(phase)
         maps[channel + 1, pixels[:, 0], pixels[:, 1]] = np.sin(phase)
     return maps
