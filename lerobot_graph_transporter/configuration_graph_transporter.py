@@ -15,6 +15,7 @@ KEYPOINT_SOURCES = ("learned", "ground_truth")
 INFERENCE_MASKS = ("as_trained", "pick_only", "none")
 TEST_TIME_AUGMENTATIONS = tuple(SYMMETRIES)
 PLACE_SOURCES = ("model", "chain")
+PICK_PRIORS = ("none", "chain")
 
 
 @PreTrainedConfig.register_subclass("graph_transporter")
@@ -76,6 +77,13 @@ class GraphTransporterConfig(PreTrainedConfig):
             decides its target on shapes with corners (docs/benchmarks.md section 3). Reads the
             object's kind (rope or ring: open or closed chain) and its bead count from the
             environment state's first two numbers, never the bead positions.
+        pick_prior: Not in the paper; training is unchanged. ``"none"`` (default) picks at the
+            pick map's argmax. ``"chain"`` multiplies the pick probabilities by each object
+            pixel's distance to its target along the chains of ``place_source="chain"``
+            (``model.chain.displacement_map``, zero off the object) before the argmax: the oracle
+            picks the bead farthest from its goal, and on the rope's N goals the learned pick
+            map alone rarely finds it (docs/benchmarks.md section 3). Reads the environment state
+            as ``place_source`` does.
         mask_std: Standard deviation of the Gaussian masks M_t and M_g, in the [-1, 1]
             normalised image frame (the authors' code: inverse std 10, i.e. 0.1).
         crop_size: Side of the query crop and of the place kernel, in pixels. The paper's 64 px
@@ -133,6 +141,7 @@ class GraphTransporterConfig(PreTrainedConfig):
     inference_masks: str = "as_trained"
     test_time_augmentation: str = "none"
     place_source: str = "model"
+    pick_prior: str = "none"
     mask_std: float = 0.1
     crop_size: int = 32
     fcn_width: int = 16
@@ -201,6 +210,7 @@ class GraphTransporterConfig(PreTrainedConfig):
         self.validate_inference_masks()
         self.validate_test_time_augmentation()
         self.validate_place_source()
+        self.validate_pick_prior()
         if self.knn >= self.num_keypoints:
             raise ValueError(f"knn ({self.knn}) must be smaller than num_keypoints ({self.num_keypoints})")
         if self.crop_size % 2:
@@ -244,6 +254,11 @@ class GraphTransporterConfig(PreTrainedConfig):
         """Also called after ``place_source`` is changed on a loaded checkpoint's config."""
         if self.place_source not in PLACE_SOURCES:
             raise ValueError(f"place_source must be one of {PLACE_SOURCES}, got {self.place_source!r}")
+
+    def validate_pick_prior(self) -> None:
+        """Also called after ``pick_prior`` is changed on a loaded checkpoint's config."""
+        if self.pick_prior not in PICK_PRIORS:
+            raise ValueError(f"pick_prior must be one of {PICK_PRIORS}, got {self.pick_prior!r}")
 
     @property
     def pick_mask_at_inference(self) -> bool:

@@ -22,7 +22,12 @@ from torch import Tensor
 
 from lerobot_graph_transporter.configuration_graph_transporter import GraphTransporterConfig
 from lerobot_graph_transporter.model.augmentation import PlanarTransform, random_planar_transform
-from lerobot_graph_transporter.model.chain import FRACTION_CHANNELS, chain_place, fraction_maps
+from lerobot_graph_transporter.model.chain import (
+    FRACTION_CHANNELS,
+    chain_place,
+    displacement_map,
+    fraction_maps,
+)
 from lerobot_graph_transporter.model.keypoints import KeypointDetector, pixels_to_keypoints
 from lerobot_graph_transporter.model.symmetry import SYMMETRIES
 from lerobot_graph_transporter.model.transporter import (
@@ -147,7 +152,8 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         current, goal, _, _ = self._images(batch)
         kp_current, kp_goal = self._keypoints(batch, current, goal)
         extra = self._chain_maps(batch, current, goal)
-        pick_rc, place_rc, _, _ = self._predict(current, goal, kp_current, kp_goal, extra)
+        weight = self._pick_weight(batch, current, goal)
+        pick_rc, place_rc, _, _ = self._predict(current, goal, kp_current, kp_goal, extra, weight)
         self.config.validate_place_source()
         if self.config.place_source == "chain":
             place_rc = self._chain_place(batch, current, goal, pick_rc, place_rc)
@@ -359,11 +365,17 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         return self._keypoints(batch, current, goal)
 
     def heatmaps(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """Pick and place probability maps and the chosen pixels, for figures."""
+        """Pick and place probability maps and the chosen pixels, for figures (the pick map
+        weighted as ``pick_prior`` says; the place as the model's map, not ``place_source``)."""
         current, goal, _, _ = self._images(batch)
         kp_current, kp_goal = self._keypoints(batch, current, goal)
         pick_rc, place_rc, pick_logits, place_logits = self._predict(
-            current, goal, kp_current, kp_goal, self._chain_maps(batch, current, goal)
+            current,
+            goal,
+            kp_current,
+            kp_goal,
+            self._chain_maps(batch, current, goal),
+            self._pick_weight(batch, current, goal),
         )
         return (
             F.softmax(pick_logits.flatten(1), -1).view_as(pick_logits),
@@ -403,6 +415,19 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         ]
         return torch.from_numpy(np.stack(maps)).to(current.device)
 
+    def _pick_weight(self, batch: dict[str, Tensor], current: Tensor, goal: Tensor) -> Tensor | None:
+        """``pick_prior="chain"``: (B, H, W) distance of each object pixel to its chain target
+        (``model.chain.displacement_map``), all ones where an image shows no object; else None."""
+        self.config.validate_pick_prior()
+        if self.config.pick_prior != "chain":
+            return None
+        kinds = self._object_kinds(batch, "pick_prior='chain'")
+        maps = []
+        for cur, gol, (closed, count) in zip(*self._numpy_images(current, goal), kinds, strict=True):
+            weight = displacement_map(cur, gol, closed, count)
+            maps.append(np.ones(cur.shape[:2], dtype=np.float32) if weight is None else weight)
+        return torch.from_numpy(np.stack(maps)).to(current.device)
+
     def _chain_place(
         self, batch: dict[str, Tensor], current: Tensor, goal: Tensor, pick_rc: Tensor, place_rc: Tensor
     ) -> Tensor:
@@ -427,6 +452,7 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         kp_current: Tensor | None,
         kp_goal: Tensor | None,
         extra: Tensor | None = None,
+        pick_weight: Tensor | None = None,
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         # Read at every call, so that ``config.inference_masks`` (and ``test_time_augmentation``)
         # set on a loaded policy applies.
@@ -440,6 +466,7 @@ class GraphTransporterPolicy(PreTrainedPolicy):
             place_mask=self.config.place_mask_at_inference,
             symmetries=SYMMETRIES[self.config.test_time_augmentation],
             extra=extra,
+            pick_weight=pick_weight,
         )
 
     def load_detector(self, path: str | Path) -> None:

@@ -14,6 +14,7 @@ from lerobot_graph_transporter.model.chain import (
     chain_action,
     chain_order,
     chain_place,
+    displacement_map,
     object_points,
 )
 
@@ -172,3 +173,24 @@ def test_fraction_maps_give_a_bead_and_its_goal_place_the_same_phase():
     # the ends of the rope lie at opposite phases (0 and pi): the maps tell them apart
     ends = [phase(camera.table_to_pixel(current[perm[k]]), 0) for k in (0, 23)]
     assert abs(np.angle(np.exp(1j * (ends[0] - ends[1])))) > 0.8 * np.pi
+
+
+def test_displacement_map_is_largest_at_the_pixels_farthest_from_their_goal():
+    env = gym.make("gym_deformable/Rope-v0", disable_env_checker=True)
+    start = tasks.rope_template("line") + CENTRE
+    goal = start.copy()
+    goal[:6] = start[6] + (start[:6] - start[6]) @ np.array([[0.0, 1.0], [-1.0, 0.0]])  # end bent 90 deg
+    obs, _ = env.reset(seed=0, options={"initial_xy": start, "goal_xy": goal})
+    beads = env.unwrapped.chain.xy()
+    current, target = obs["pixels"]["top"] / 255.0, obs["pixels"]["goal"] / 255.0
+    env.close()
+    weight = displacement_map(current, target, closed=False, count=24)
+    assert weight.shape == current.shape[:2] and (weight > 0).sum() > 50
+    peak = camera.pixel_to_table(np.argwhere(weight == weight.max())[0] + 0.5)
+    assert np.linalg.norm(beads - peak, axis=1).argmin() < 3  # the bent end's tip
+    bead_0 = np.linalg.norm(goal[0] - beads[0])  # 12.5 cm
+    assert 0.7 * bead_0 < weight.max() * camera.METERS_PER_PIXEL < 1.3 * bead_0
+    middle = np.floor(camera.table_to_pixel(beads[16])).astype(int)
+    assert weight[middle[0], middle[1]] < 0.1 * weight.max()  # in place already
+    assert (weight[current.max(-1) - current.min(-1) <= 60 / 255] == 0).all()  # zero off the object
+    assert displacement_map(np.full((32, 32, 3), 0.8), target, closed=False, count=24) is None

@@ -154,6 +154,31 @@ def test_predict_place_uses_argmax_pick():
     assert torch.allclose(q, q_forward)
 
 
+@pytest.mark.parametrize("symmetries", ["none", "dihedral"])
+def test_a_pick_weight_moves_the_pick_and_the_place_follows_it(symmetries):
+    from lerobot_graph_transporter.model.symmetry import SYMMETRIES
+
+    net = _small()
+    cur, goal, kpc, kpg, _ = _inputs(2)
+    views = SYMMETRIES[symmetries]
+    pick_rc, _, _, _ = net.predict(cur, goal, kpc, kpg, symmetries=views)
+    weight = torch.zeros(2, 32, 32)
+    weight[0, 5, 7] = 2.0  # sample 0 may pick only here
+    weight[0, 20, 20] = 1.0
+    # sample 1: all zero weights leave its pick alone
+    picked, placed, p, _ = net.predict(cur, goal, kpc, kpg, symmetries=views, pick_weight=weight)
+    assert torch.equal(picked[1], pick_rc[1])
+    assert picked[0].tolist() in ([5, 7], [20, 20]) and picked[0].tolist() != pick_rc[0].tolist()
+    assert torch.equal(picked, argmax_rc(p))
+    _, q_forward = net(cur, goal, kpc, kpg, picked)  # the place is the one for the weighted pick
+    if symmetries == "none":
+        assert torch.equal(placed, argmax_rc(q_forward))
+    with pytest.raises(ValueError, match="pick_weight must be"):
+        net.predict(cur, goal, kpc, kpg, pick_weight=-weight)
+    with pytest.raises(ValueError, match="pick_weight must be"):
+        net.predict(cur, goal, kpc, kpg, pick_weight=weight[:, :16])
+
+
 def test_place_kernel_arithmetic():
     net = _small()
     with torch.no_grad():  # give the encoders nonzero outputs

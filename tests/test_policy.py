@@ -86,6 +86,7 @@ def test_plugin_is_found_by_lerobots_discovery():
         ({"keypoint_masks": False, "inference_masks": "pick_only"}, "keypoint_masks=true"),
         ({"test_time_augmentation": "flips"}, "test_time_augmentation must be one of"),
         ({"place_source": "oracle"}, "place_source must be one of"),
+        ({"pick_prior": "keypoints"}, "pick_prior must be one of"),
     ],
 )
 def test_invalid_config_values_are_rejected(kwargs, message):
@@ -277,6 +278,12 @@ def _rendered_batch() -> dict[str, torch.Tensor]:
     }
 
 
+def _saved_and_loaded(policy: GraphTransporterPolicy, tmp_path) -> GraphTransporterPolicy:
+    """The policy through save_pretrained / from_pretrained, in eval mode."""
+    policy.save_pretrained(tmp_path / "ckpt")
+    return GraphTransporterPolicy.from_pretrained(tmp_path / "ckpt").eval()
+
+
 def test_chain_place_source_keeps_the_pick_and_carries_it_along_the_object(tmp_path):
     from lerobot_graph_transporter.model.chain import chain_place
 
@@ -285,9 +292,7 @@ def test_chain_place_source_keeps_the_pick_and_carries_it_along_the_object(tmp_p
     policy.eval()
     batch = _rendered_batch()
     by_model = policy.select_action(batch)
-    policy.save_pretrained(tmp_path / "ckpt")
-    loaded = GraphTransporterPolicy.from_pretrained(tmp_path / "ckpt")
-    loaded.eval()
+    loaded = _saved_and_loaded(policy, tmp_path)
     assert loaded.config.place_source == "model"
     loaded.config.place_source = "chain"  # read at every call, as evaluate sets it
     by_chain = loaded.select_action(batch)
@@ -310,6 +315,36 @@ def test_chain_place_source_keeps_the_pick_and_carries_it_along_the_object(tmp_p
     loaded.config.place_source = "keypoints"
     with pytest.raises(ValueError, match="place_source must be one of"):
         loaded.select_action(_rendered_batch())
+
+
+def test_chain_pick_prior_weights_the_pick_map_by_the_distance_to_go(tmp_path):
+    from lerobot_graph_transporter.model.chain import displacement_map
+
+    torch.manual_seed(0)
+    policy = GraphTransporterPolicy(small_config())
+    policy.eval()
+    batch = _rendered_batch()
+    pick_p, _, _, _ = policy.heatmaps(batch)
+    loaded = _saved_and_loaded(policy, tmp_path)
+    assert loaded.config.pick_prior == "none"
+    loaded.config.pick_prior = "chain"  # read at every call, as evaluate sets it
+    action = loaded.select_action(batch)
+    weighted_p, _, pick_rc, _ = loaded.heatmaps(batch)
+    for i, closed in enumerate((False, True)):
+        weight = displacement_map(
+            batch["observation.images.top"][i].permute(1, 2, 0).numpy(),
+            batch["observation.images.goal"][i].permute(1, 2, 0).numpy(),
+            closed=closed,
+            count=24 if not closed else 32,
+        )
+        expected = np.unravel_index(np.argmax(pick_p[i].numpy() * weight), weight.shape)
+        assert tuple(pick_rc[i].tolist()) == expected and weight[expected] > 0  # on the object
+        assert np.argmax(pick_p[i].numpy()) != np.argmax(weighted_p[i].numpy())  # it moved
+        rc = table_to_pixel_index(action[i : i + 1, :2], SIZE, SIZE)[0]
+        assert torch.equal(rc, pick_rc[i])
+    loaded.config.pick_prior = "oracle"
+    with pytest.raises(ValueError, match="pick_prior must be one of"):
+        loaded.select_action(batch)
 
 
 def test_chain_channels_train_and_warm_start_from_a_checkpoint_without_them(tmp_path):

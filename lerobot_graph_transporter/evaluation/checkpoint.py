@@ -54,14 +54,16 @@ def evaluate_checkpoint(
     test_time_augmentation: str | None = None,
     threads: int | None = None,
     place_source: str | None = None,
+    pick_prior: str | None = None,
 ) -> dict[str, dict]:
     """``{object: {e_pick, e_place, n_frames, success_rate, n_tasks, ...}}`` for rope and ring.
 
     ``imitation_cache`` is a JSON file and ``eval_dir / <object>`` lerobot-eval's output folder;
     what exists is reused. ``spent(stage, seconds)`` is told the time of each part that ran.
-    ``inference_masks``, ``test_time_augmentation`` and ``place_source`` override the checkpoint's
-    settings in both measurements (None keeps them). ``threads`` caps torch's CPU threads in both
-    (None: all cores), so that evaluations run side by side do not fight over the cores.
+    ``inference_masks``, ``test_time_augmentation``, ``place_source`` and ``pick_prior`` override
+    the checkpoint's settings in both measurements (None keeps them). ``threads`` caps torch's CPU
+    threads in both (None: all cores), so that evaluations run side by side do not fight over the
+    cores.
     """
     if eval_episodes < 1:
         raise ValueError(f"eval_episodes must be >= 1, got {eval_episodes}")
@@ -83,6 +85,7 @@ def evaluate_checkpoint(
                 inference_masks=inference_masks,
                 test_time_augmentation=test_time_augmentation,
                 place_source=place_source,
+                pick_prior=pick_prior,
             )
         imitation_cache.parent.mkdir(parents=True, exist_ok=True)
         imitation_cache.write_text(json.dumps(errors, indent=2))
@@ -95,6 +98,7 @@ def evaluate_checkpoint(
             ("inference_masks", inference_masks),
             ("test_time_augmentation", test_time_augmentation),
             ("place_source", place_source),
+            ("pick_prior", pick_prior),
         )
         if value is not None
     }

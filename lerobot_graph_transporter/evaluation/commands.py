@@ -25,6 +25,7 @@ def _cmd_imitation(args: argparse.Namespace) -> int:
         inference_masks=args.inference_masks,
         test_time_augmentation=args.test_time_augmentation,
         place_source=args.place_source,
+        pick_prior=args.pick_prior,
     )
     print(f"| object | e_pick | e_place | frames ({args.split}) |\n|---|---|---|---|")
     for obj, e in errors.items():
@@ -44,6 +45,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         suffix += f"_tta_{args.test_time_augmentation}"
     if args.place_source is not None:
         suffix += f"_place_{args.place_source}"
+    if args.pick_prior is not None:
+        suffix += f"_pick_prior_{args.pick_prior}"
     measured = evaluate_checkpoint(
         args.policy_path,
         args.dataset_root,
@@ -59,6 +62,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         test_time_augmentation=args.test_time_augmentation,
         threads=args.threads,
         place_source=args.place_source,
+        pick_prior=args.pick_prior,
     )
     lines = [
         "| object | e_pick | e_place | success | 95 % CI | tasks | mean actions (successful) |",
@@ -83,6 +87,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
                 "inference_masks": args.inference_masks,
                 "test_time_augmentation": args.test_time_augmentation,
                 "place_source": args.place_source,
+                "pick_prior": args.pick_prior,
                 "threads": args.threads,
                 **measured,
             },
@@ -282,6 +287,7 @@ def _add_inference_arguments(p: argparse.ArgumentParser) -> None:
     """Inference-time settings that replace the checkpoint's (imitation and evaluate)."""
     from lerobot_graph_transporter.configuration_graph_transporter import (
         INFERENCE_MASKS,
+        PICK_PRIORS,
         PLACE_SOURCES,
         TEST_TIME_AUGMENTATIONS,
     )
@@ -309,6 +315,15 @@ def _add_inference_arguments(p: argparse.ArgumentParser) -> None:
         choices=PLACE_SOURCES,
         help="where the place comes from: the model's place map (model) or the pick carried along the "
         "object from the current to the goal image (chain; not in the paper, docs/benchmarks.md "
+        "section 3); default: the checkpoint's setting",
+    )
+    p.add_argument(
+        "--policy.pick_prior",
+        dest="pick_prior",
+        default=None,
+        choices=PICK_PRIORS,
+        help="weight the pick map before its argmax: none, or chain (each object pixel's distance to "
+        "its target along the object, the oracle's pick rule; not in the paper, docs/benchmarks.md "
         "section 3); default: the checkpoint's setting",
     )
 

@@ -18,26 +18,27 @@ def load_policy(
     inference_masks: str | None = None,
     test_time_augmentation: str | None = None,
     place_source: str | None = None,
+    pick_prior: str | None = None,
 ):
     """A checkpoint folder (``.../pretrained_model``) or a Hub repo id, with its pre- and
-    postprocessor (the latter turns the policy's output into env actions). ``inference_masks``
-    ``test_time_augmentation`` and ``place_source`` replace the checkpoint's settings (see
-    ``GraphTransporterConfig``); None keeps them."""
+    postprocessor (the latter turns the policy's output into env actions). ``inference_masks``,
+    ``test_time_augmentation``, ``place_source`` and ``pick_prior`` replace the checkpoint's
+    settings (see ``GraphTransporterConfig``); None keeps them."""
     from lerobot.policies.factory import make_pre_post_processors
 
     from lerobot_graph_transporter.modeling_graph_transporter import GraphTransporterPolicy
 
     policy = GraphTransporterPolicy.from_pretrained(str(path))
     policy.config.device = device
-    if inference_masks is not None:
-        policy.config.inference_masks = inference_masks
-        policy.config.validate_inference_masks()
-    if test_time_augmentation is not None:
-        policy.config.test_time_augmentation = test_time_augmentation
-        policy.config.validate_test_time_augmentation()
-    if place_source is not None:
-        policy.config.place_source = place_source
-        policy.config.validate_place_source()
+    for name, value in (
+        ("inference_masks", inference_masks),
+        ("test_time_augmentation", test_time_augmentation),
+        ("place_source", place_source),
+        ("pick_prior", pick_prior),
+    ):
+        if value is not None:
+            setattr(policy.config, name, value)
+            getattr(policy.config, f"validate_{name}")()
     policy.to(device).eval()
     preprocessor, postprocessor = make_pre_post_processors(
         policy.config,
@@ -59,6 +60,7 @@ def evaluate_imitation(
     inference_masks: str | None = None,
     test_time_augmentation: str | None = None,
     place_source: str | None = None,
+    pick_prior: str | None = None,
 ) -> dict[str, dict[str, float]]:
     """``{object: {"e_pick", "e_place", "n_frames"}}`` over every frame of the split."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -69,7 +71,7 @@ def evaluate_imitation(
     if not episode_object:
         raise ValueError(f"{root} has no episodes in split {split!r}")
     policy, preprocessor, _ = load_policy(
-        policy_path, device, inference_masks, test_time_augmentation, place_source
+        policy_path, device, inference_masks, test_time_augmentation, place_source, pick_prior
     )
     dataset = LeRobotDataset(repo_id, root=root, episodes=sorted(episode_object), video_backend=VIDEO_BACKEND)
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)

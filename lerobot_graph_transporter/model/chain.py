@@ -20,6 +20,7 @@ __all__ = [
     "chain_action",
     "chain_order",
     "chain_place",
+    "displacement_map",
     "fraction_maps",
     "image_transfer",
     "object_pixels",
@@ -115,12 +116,19 @@ def _project(chain: np.ndarray, closed: bool, point: np.ndarray) -> float:
     return float(_fractions(chain, closed, point[None])[0])
 
 
-def _point_at(chain: np.ndarray, closed: bool, fraction: float) -> np.ndarray:
+def _points_at(chain: np.ndarray, closed: bool, fractions: np.ndarray) -> np.ndarray:
+    """``(N, 2)`` chain points at arc-length ``fractions`` (wrapped for a closed chain, clipped
+    for an open one)."""
     pts = np.concatenate([chain, chain[:1]]) if closed else chain
     seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     cum = np.concatenate([[0.0], np.cumsum(seg)])
-    s = (fraction % 1.0 if closed else np.clip(fraction, 0.0, 1.0)) * cum[-1]
-    return np.array([np.interp(s, cum, pts[:, d]) for d in range(2)])
+    fractions = np.asarray(fractions, dtype=np.float64)
+    s = (fractions % 1.0 if closed else np.clip(fractions, 0.0, 1.0)) * cum[-1]
+    return np.stack([np.interp(s, cum, pts[:, d]) for d in range(2)], axis=-1)
+
+
+def _point_at(chain: np.ndarray, closed: bool, fraction: float) -> np.ndarray:
+    return _points_at(chain, closed, np.array([fraction]))[0]
 
 
 class ChainTransfer:
@@ -163,6 +171,11 @@ class ChainTransfer:
 
     def __call__(self, point: np.ndarray) -> np.ndarray:
         return _point_at(self.goal, self.closed, self.fraction(point) + self.shift)
+
+    def targets(self, points: np.ndarray) -> np.ndarray:
+        """``__call__`` for each of ``(N, 2)`` points at once."""
+        points = np.asarray(points, dtype=np.float64)
+        return _points_at(self.goal, self.closed, _fractions(self.current, self.closed, points) + self.shift)
 
 
 # An object pixel is a saturated one: the rope (red) and the ring (blue) against the grey table
@@ -226,9 +239,24 @@ def chain_action(
     if transfer is None:
         return None
     points = transfer.points
-    targets = np.stack([transfer(p) for p in points])
+    targets = transfer.targets(points)
     k = int(np.argmax(np.linalg.norm(targets - points, axis=1)))
     return points[k], targets[k]
+
+
+def displacement_map(current: np.ndarray, goal: np.ndarray, closed: bool, count: int) -> np.ndarray | None:
+    """``(H, W)`` map of how far (in pixels) each object pixel of the current image is from its
+    chain target (``image_transfer``), zero off the object: the oracle's pick criterion (the
+    point farthest from where it belongs) for every pixel, to weight a learned pick map with.
+    None when either image shows fewer than 3 object pixels."""
+    transfer = image_transfer(current, goal, closed, count)
+    if transfer is None:
+        return None
+    pixels = object_pixels(current)
+    centres = pixels + 0.5
+    out = np.zeros(current.shape[:2], dtype=np.float32)
+    out[pixels[:, 0], pixels[:, 1]] = np.linalg.norm(transfer.targets(centres) - centres, axis=1)
+    return out
 
 
 def _fractions(chain: np.ndarray, closed: bool, points: np.ndarray) -> np.ndarray:

@@ -125,6 +125,21 @@ def argmax_rc(logits: Tensor) -> Tensor:
     return torch.stack([flat // w, flat % w], dim=1)
 
 
+def _weighted(scores: Tensor, weight: Tensor | None, log: bool) -> Tensor:
+    """``scores`` (B, H, W: logits if ``log``, else probabilities) times ``weight``, per sample
+    whose weights are not all zero."""
+    if weight is None:
+        return scores
+    if weight.shape != scores.shape:
+        raise ValueError(f"pick_weight must be {tuple(scores.shape)}, got {tuple(weight.shape)}")
+    if (weight < 0).any() or not torch.isfinite(weight).all():
+        raise ValueError("pick_weight must be finite and >= 0")
+    weight = weight.to(scores)
+    usable = weight.flatten(1).amax(1) > 0
+    weight = torch.where(usable[:, None, None], weight, torch.ones_like(weight))
+    return scores + weight.log() if log else scores * weight
+
+
 class GraphTransporterNet(nn.Module):
     """Pick and place heat maps from the current and goal images and their keypoints.
 
@@ -286,6 +301,7 @@ class GraphTransporterNet(nn.Module):
         place_mask: bool = True,
         symmetries: Sequence[Symmetry] = SYMMETRIES["none"],
         extra: Tensor | None = None,
+        pick_weight: Tensor | None = None,
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """Greedy inference: argmax pick, then place given that pick (FCNs run once).
 
@@ -293,12 +309,14 @@ class GraphTransporterNet(nn.Module):
         With more than the identity in ``symmetries`` (``model.symmetry``), the images and
         keypoints are transformed by each, all views go through the FCNs as one batch, and the
         pick and place probabilities, turned back, are averaged before each argmax; the maps
-        returned are then log-probabilities.
+        returned are then log-probabilities. ``pick_weight`` (B, H, W), >= 0, multiplies the pick
+        probabilities before the argmax (a sample whose weights are all zero is left as it is);
+        the pick map returned is then weighted too.
         Returns (pick_rc, place_rc) as (B, 2) long (row, col) and the two (B, H, W) logit maps.
         """
         if tuple(symmetries) == SYMMETRIES["none"]:
             pick_map, query, key = self.feature_maps(current, goal, extra)
-            pick = self.pick_logits(pick_map, kp_current, masked=pick_mask)
+            pick = _weighted(self.pick_logits(pick_map, kp_current, masked=pick_mask), pick_weight, log=True)
             pick_rc = argmax_rc(pick)
             place = self.place_logits(query, key, pick_rc, kp_current, kp_goal, masked=place_mask)
             return pick_rc, argmax_rc(place), pick, place
@@ -321,6 +339,7 @@ class GraphTransporterNet(nn.Module):
             stacked(extra, transform_images),
         )
         pick = mean_probability(self.pick_logits(pick_map, kp_current_v, masked=pick_mask))
+        pick = _weighted(pick, pick_weight, log=False)
         pick_rc = argmax_rc(pick)
         pick_rc_v = torch.cat([transform_pixels(pick_rc, size, s) for s in symmetries])
         place = mean_probability(
