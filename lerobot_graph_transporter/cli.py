@@ -48,6 +48,8 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
     )
     from lerobot_graph_transporter.configuration_graph_transporter import (
         INFERENCE_MASKS,
+        PICK_PRIORS,
+        PLACE_SOURCES,
         TEST_TIME_AUGMENTATIONS,
     )
 
@@ -65,6 +67,22 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
         choices=TEST_TIME_AUGMENTATIONS,
         help="with --policy.path: the views the checkpoint averages when it acts (default: its own "
         "setting; docs/design.md). The rollouts run on the CPU, so dihedral costs about 5x per action",
+    )
+    p.add_argument(
+        "--policy.place_source",
+        dest="place_source",
+        default=None,
+        choices=PLACE_SOURCES,
+        help="with --policy.path: where the checkpoint's place comes from when it acts (model or chain; "
+        "default: its own setting; docs/design.md)",
+    )
+    p.add_argument(
+        "--policy.pick_prior",
+        dest="pick_prior",
+        default=None,
+        choices=PICK_PRIORS,
+        help="with --policy.path: how the checkpoint's pick map is weighted when it acts (none or chain; "
+        "default: its own setting; docs/design.md)",
     )
     p.add_argument(
         "--oracle-share",
@@ -91,6 +109,8 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         inference_masks=args.inference_masks,
         oracle_share=args.oracle_share,
         test_time_augmentation=args.test_time_augmentation,
+        place_source=args.place_source,
+        pick_prior=args.pick_prior,
     )
     _check_repo_id(args.repo_id)
     report = generate(

@@ -131,29 +131,42 @@ def test_bad_dagger_settings_are_refused(tmp_path, checkpoint, capsys):
     assert "need --policy.path" in capsys.readouterr().err
 
 
-def test_rollouts_can_act_with_test_time_augmentation(checkpoint, tmp_path):
-    """The flag reaches the acting policy: the recorded states are those a dihedral actor visits."""
+@pytest.mark.parametrize(
+    "settings",
+    [{"test_time_augmentation": "dihedral"}, {"place_source": "chain", "pick_prior": "chain"}],
+    ids=["tta", "chain"],
+)
+def test_rollouts_can_act_with_inference_settings(checkpoint, tmp_path, settings):
+    """The flags reach the acting policy: the recorded states are those such an actor visits."""
     from gym_deformable.env import DeformableEnv
 
-    root = tmp_path / "tta"
+    root = tmp_path / "rollouts"
     argv = ["generate", "--root", str(root), "--repo-id", TINY_REPO_ID, "--tasks-per-object", "1"]
     argv += ["--objects", "rope", "--val-fraction", "0", "--test-fraction", "0", "--seed", "9"]
-    argv += ["--policy.path", checkpoint, "--policy.test_time_augmentation", "dihedral", "--no-progress"]
+    argv += ["--policy.path", checkpoint, "--no-progress"]
+    for name, value in settings.items():
+        argv += [f"--policy.{name}", value]
     assert cli_main(argv) == 0
     sidecar, ds = load_sidecar(root), _load(root)
-    assert sidecar["plan"]["test_time_augmentation"] == "dihedral"
+    assert all(sidecar["plan"][name] == value for name, value in settings.items())
     (episode,) = sidecar["episodes"]
-    actor = PolicyActor(checkpoint, test_time_augmentation="dihedral")
-    assert actor.policy.config.test_time_augmentation == "dihedral"
+    actor = PolicyActor(checkpoint, **settings)
+    assert all(getattr(actor.policy.config, name) == value for name, value in settings.items())
+    plain = PolicyActor(checkpoint)
     env = DeformableEnv(object="rope")
     obs, _ = env.reset(seed=episode["seed"])
     actor.reset()
+    differs = False
     for i in range(episode["n_actions"]):
         recorded = (ds[i]["observation.images.top"].permute(1, 2, 0).numpy() * 255).round()
         assert np.array_equal(obs["pixels"]["top"], recorded.astype(np.uint8)), f"frame {i}"
-        obs, *_ = env.step(actor(obs))
+        action = actor(obs)
+        differs |= not np.allclose(action, plain(obs))
+        obs, *_ = env.step(action)
     env.close()
+    assert differs  # the settings changed what the checkpoint did
+    name, value = next(iter(settings.items()))
     with pytest.raises(ValueError, match="need --policy.path"):
-        GenerationPlan(test_time_augmentation="dihedral")
-    with pytest.raises(ValueError, match="test_time_augmentation must be one of"):
-        GenerationPlan(behaviour_policy=checkpoint, test_time_augmentation="octagonal")
+        GenerationPlan(**{name: value})
+    with pytest.raises(ValueError, match=f"{name} must be one of"):
+        GenerationPlan(behaviour_policy=checkpoint, **{name: "octagonal"})

@@ -25,11 +25,13 @@ class PolicyActor:
         inference_masks: str | None = None,
         device: str = "cpu",
         test_time_augmentation: str | None = None,
+        place_source: str | None = None,
+        pick_prior: str | None = None,
     ) -> None:
         from lerobot_graph_transporter.evaluation.imitation import load_policy
 
         self.policy, self.preprocessor, self.postprocessor = load_policy(
-            path, device, inference_masks, test_time_augmentation
+            path, device, inference_masks, test_time_augmentation, place_source, pick_prior
         )
 
     def reset(self) -> None:
@@ -65,18 +67,28 @@ class Behaviour:
     inference_masks: str | None = None
     oracle_share: float = 0.0
     test_time_augmentation: str | None = None
+    place_source: str | None = None
+    pick_prior: str | None = None
 
 
-_ACTORS: dict[tuple[str, str | None, str | None], PolicyActor] = {}
+_ACTORS: dict[tuple[str | None, ...], PolicyActor] = {}
 
 
 def actor_for(behaviour: Behaviour) -> PolicyActor:
     """One loaded checkpoint per process and setting: loading costs seconds, a task far less."""
-    key = (behaviour.policy_path, behaviour.inference_masks, behaviour.test_time_augmentation)
+    key = (
+        behaviour.policy_path,
+        behaviour.inference_masks,
+        behaviour.test_time_augmentation,
+        behaviour.place_source,
+        behaviour.pick_prior,
+    )
     if key not in _ACTORS:
         _ACTORS[key] = PolicyActor(
             behaviour.policy_path,
             behaviour.inference_masks,
             test_time_augmentation=behaviour.test_time_augmentation,
+            place_source=behaviour.place_source,
+            pick_prior=behaviour.pick_prior,
         )
     return _ACTORS[key]

@@ -36,8 +36,8 @@ class GenerationPlan:
     visited state labelled with the oracle's action (DAgger's data aggregation): the states a
     trained policy reaches after its own mistakes, which oracle demonstrations never show.
     ``oracle_share`` is the chance that a step executes the oracle's action instead (DAgger's
-    beta); ``inference_masks`` and ``test_time_augmentation`` override the checkpoint's settings
-    while it acts."""
+    beta); ``inference_masks``, ``test_time_augmentation``, ``place_source`` and ``pick_prior``
+    override the checkpoint's settings while it acts."""
 
     tasks_per_object: int = 500
     objects: tuple[str, ...] = OBJECTS
@@ -49,6 +49,8 @@ class GenerationPlan:
     inference_masks: str | None = None
     oracle_share: float = 0.0
     test_time_augmentation: str | None = None
+    place_source: str | None = None
+    pick_prior: str | None = None
 
     def __post_init__(self) -> None:
         if self.tasks_per_object < 1:
@@ -70,24 +72,30 @@ class GenerationPlan:
         overrides = {
             "inference_masks": self.inference_masks,
             "test_time_augmentation": self.test_time_augmentation,
+            "place_source": self.place_source,
+            "pick_prior": self.pick_prior,
         }
         if self.behaviour_policy is None and (
             any(v is not None for v in overrides.values()) or self.oracle_share
         ):
             raise ValueError(
-                "--policy.inference_masks, --policy.test_time_augmentation and --oracle-share "
-                "need --policy.path"
+                "--policy.inference_masks, --policy.test_time_augmentation, --policy.place_source, "
+                "--policy.pick_prior and --oracle-share need --policy.path"
             )
         if all(v is None for v in overrides.values()):
             return
         from lerobot_graph_transporter.configuration_graph_transporter import (  # imports lerobot: lazily
             INFERENCE_MASKS,
+            PICK_PRIORS,
+            PLACE_SOURCES,
             TEST_TIME_AUGMENTATIONS,
         )
 
         for name, allowed in (
             ("inference_masks", INFERENCE_MASKS),
             ("test_time_augmentation", TEST_TIME_AUGMENTATIONS),
+            ("place_source", PLACE_SOURCES),
+            ("pick_prior", PICK_PRIORS),
         ):
             if overrides[name] is not None and overrides[name] not in allowed:
                 raise ValueError(f"--policy.{name} must be one of {allowed}, got {overrides[name]!r}")
@@ -96,7 +104,12 @@ class GenerationPlan:
         if self.behaviour_policy is None:
             return None
         return Behaviour(
-            self.behaviour_policy, self.inference_masks, self.oracle_share, self.test_time_augmentation
+            self.behaviour_policy,
+            self.inference_masks,
+            self.oracle_share,
+            self.test_time_augmentation,
+            self.place_source,
+            self.pick_prior,
         )
 
     @property
