@@ -24,9 +24,9 @@ from lerobot_graph_transporter.configuration_graph_transporter import GraphTrans
 from lerobot_graph_transporter.model.augmentation import PlanarTransform, random_planar_transform
 from lerobot_graph_transporter.model.chain import (
     FRACTION_CHANNELS,
-    chain_place,
     displacement_map,
     fraction_maps,
+    image_transfer,
 )
 from lerobot_graph_transporter.model.keypoints import KeypointDetector, pixels_to_keypoints
 from lerobot_graph_transporter.model.symmetry import SYMMETRIES
@@ -152,11 +152,12 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         current, goal, _, _ = self._images(batch)
         kp_current, kp_goal = self._keypoints(batch, current, goal)
         extra = self._chain_maps(batch, current, goal)
-        weight = self._pick_weight(batch, current, goal)
-        pick_rc, place_rc, _, _ = self._predict(current, goal, kp_current, kp_goal, extra, weight)
         self.config.validate_place_source()
+        transfers = self._transfers(batch, current, goal)  # one chain reading for both settings
+        weight = self._pick_weight(batch, current, goal, transfers)
+        pick_rc, place_rc, _, _ = self._predict(current, goal, kp_current, kp_goal, extra, weight)
         if self.config.place_source == "chain":
-            place_rc = self._chain_place(batch, current, goal, pick_rc, place_rc)
+            place_rc = self._chain_place(batch, current, goal, pick_rc, place_rc, transfers)
         size = current.shape[-2]
         return torch.cat([pixel_index_to_table(pick_rc, size), pixel_index_to_table(place_rc, size)], dim=-1)
 
@@ -415,7 +416,22 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         ]
         return torch.from_numpy(np.stack(maps)).to(current.device)
 
-    def _pick_weight(self, batch: dict[str, Tensor], current: Tensor, goal: Tensor) -> Tensor | None:
+    def _transfers(self, batch: dict[str, Tensor], current: Tensor, goal: Tensor) -> list | None:
+        """Per sample, ``model.chain.image_transfer`` of its images (None where one shows no
+        object), when ``place_source`` or ``pick_prior`` is ``"chain"``; else None."""
+        self.config.validate_pick_prior()
+        if self.config.place_source != "chain" and self.config.pick_prior != "chain":
+            return None
+        setting = f"place_source={self.config.place_source!r}, pick_prior={self.config.pick_prior!r}"
+        kinds = self._object_kinds(batch, setting)
+        return [
+            image_transfer(cur, gol, closed, count)
+            for cur, gol, (closed, count) in zip(*self._numpy_images(current, goal), kinds, strict=True)
+        ]
+
+    def _pick_weight(
+        self, batch: dict[str, Tensor], current: Tensor, goal: Tensor, transfers: list | None = None
+    ) -> Tensor | None:
         """``pick_prior="chain"``: (B, H, W) distance of each object pixel to its chain target
         (``model.chain.displacement_map``), all ones where an image shows no object; else None."""
         self.config.validate_pick_prior()
@@ -423,24 +439,30 @@ class GraphTransporterPolicy(PreTrainedPolicy):
             return None
         kinds = self._object_kinds(batch, "pick_prior='chain'")
         maps = []
-        for cur, gol, (closed, count) in zip(*self._numpy_images(current, goal), kinds, strict=True):
-            weight = displacement_map(cur, gol, closed, count)
+        transfers = transfers or [None] * len(kinds)
+        for cur, gol, (closed, count), transfer in zip(
+            *self._numpy_images(current, goal), kinds, transfers, strict=True
+        ):
+            weight = displacement_map(cur, gol, closed, count, transfer)
             maps.append(np.ones(cur.shape[:2], dtype=np.float32) if weight is None else weight)
         return torch.from_numpy(np.stack(maps)).to(current.device)
 
     def _chain_place(
-        self, batch: dict[str, Tensor], current: Tensor, goal: Tensor, pick_rc: Tensor, place_rc: Tensor
+        self,
+        batch: dict[str, Tensor],
+        current: Tensor,
+        goal: Tensor,
+        pick_rc: Tensor,
+        place_rc: Tensor,
+        transfers: list,
     ) -> Tensor:
         """``place_source="chain"``: the pick carried along the object (``model.chain``); the
         model's place where an image shows no object."""
-        kinds = self._object_kinds(batch, "place_source='chain'")
         height, width = current.shape[-2:]
         out = place_rc.clone()
-        for i, (cur, gol, (closed, count)) in enumerate(
-            zip(*self._numpy_images(current, goal), kinds, strict=True)
-        ):
-            rc = chain_place(cur, gol, pick_rc[i].cpu().numpy(), closed=closed, count=count)
-            if rc is not None:
+        for i, transfer in enumerate(transfers):
+            if transfer is not None:  # chain_place's computation, on the shared transfer
+                rc = transfer(np.asarray(pick_rc[i].cpu().numpy(), dtype=np.float64) + 0.5)
                 out[i, 0] = int(np.clip(np.floor(rc[0]), 0, height - 1))
                 out[i, 1] = int(np.clip(np.floor(rc[1]), 0, width - 1))
         return out

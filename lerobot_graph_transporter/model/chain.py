@@ -244,12 +244,18 @@ def chain_action(
     return points[k], targets[k]
 
 
-def displacement_map(current: np.ndarray, goal: np.ndarray, closed: bool, count: int) -> np.ndarray | None:
+def displacement_map(
+    current: np.ndarray,
+    goal: np.ndarray,
+    closed: bool,
+    count: int,
+    transfer: ChainTransfer | None = None,
+) -> np.ndarray | None:
     """``(H, W)`` map of how far (in pixels) each object pixel of the current image is from its
-    chain target (``image_transfer``), zero off the object: the oracle's pick criterion (the
-    point farthest from where it belongs) for every pixel, to weight a learned pick map with.
-    None when either image shows fewer than 3 object pixels."""
-    transfer = image_transfer(current, goal, closed, count)
+    chain target (``image_transfer``, or ``transfer`` when one is given), zero off the object: the
+    oracle's pick criterion (the point farthest from where it belongs) for every pixel, to weight
+    a learned pick map with. None when either image shows fewer than 3 object pixels."""
+    transfer = transfer or image_transfer(current, goal, closed, count)
     if transfer is None:
         return None
     pixels = object_pixels(current)
