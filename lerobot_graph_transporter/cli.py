@@ -46,44 +46,9 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
         "visits (episodes kept whether solved or not), instead of the oracle's own demonstrations. "
         "Combine with the demonstrations by `graph-transporter merge` and fine-tune on both",
     )
-    from lerobot_graph_transporter.configuration_graph_transporter import (
-        INFERENCE_MASKS,
-        PICK_PRIORS,
-        PLACE_SOURCES,
-        TEST_TIME_AUGMENTATIONS,
-    )
+    from lerobot_graph_transporter.inference_overrides import add_inference_arguments
 
-    p.add_argument(
-        "--policy.inference_masks",
-        dest="inference_masks",
-        default=None,
-        choices=INFERENCE_MASKS,
-        help="with --policy.path: the masks the checkpoint acts with (default: its own setting)",
-    )
-    p.add_argument(
-        "--policy.test_time_augmentation",
-        dest="test_time_augmentation",
-        default=None,
-        choices=TEST_TIME_AUGMENTATIONS,
-        help="with --policy.path: the views the checkpoint averages when it acts (default: its own "
-        "setting; docs/design.md). The rollouts run on the CPU, so dihedral costs about 5x per action",
-    )
-    p.add_argument(
-        "--policy.place_source",
-        dest="place_source",
-        default=None,
-        choices=PLACE_SOURCES,
-        help="with --policy.path: where the checkpoint's place comes from when it acts (model or chain; "
-        "default: its own setting; docs/design.md)",
-    )
-    p.add_argument(
-        "--policy.pick_prior",
-        dest="pick_prior",
-        default=None,
-        choices=PICK_PRIORS,
-        help="with --policy.path: how the checkpoint's pick map is weighted when it acts (none or chain; "
-        "default: its own setting; docs/design.md)",
-    )
+    add_inference_arguments(p, condition="with --policy.path: ")
     p.add_argument(
         "--oracle-share",
         type=float,
@@ -98,6 +63,7 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
 def _cmd_generate(args: argparse.Namespace) -> int:
     from lerobot_graph_transporter.demonstrations.generate import generate
     from lerobot_graph_transporter.demonstrations.plan import GenerationPlan
+    from lerobot_graph_transporter.inference_overrides import InferenceOverrides
 
     plan = GenerationPlan(
         tasks_per_object=args.tasks_per_object,
@@ -106,11 +72,8 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         val_fraction=args.val_fraction,
         test_fraction=args.test_fraction,
         behaviour_policy=None if args.policy_path is None else str(args.policy_path),
-        inference_masks=args.inference_masks,
         oracle_share=args.oracle_share,
-        test_time_augmentation=args.test_time_augmentation,
-        place_source=args.place_source,
-        pick_prior=args.pick_prior,
+        **InferenceOverrides.from_args(args).given(),
     )
     _check_repo_id(args.repo_id)
     report = generate(

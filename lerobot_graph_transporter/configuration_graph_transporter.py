@@ -16,6 +16,14 @@ INFERENCE_MASKS = ("as_trained", "pick_only", "none")
 TEST_TIME_AUGMENTATIONS = tuple(SYMMETRIES)
 PLACE_SOURCES = ("model", "chain")
 PICK_PRIORS = ("none", "chain")
+# The settings a loaded checkpoint may act with other than its own (``InferenceOverrides``),
+# with their allowed values.
+INFERENCE_SETTINGS: dict[str, tuple[str, ...]] = {
+    "inference_masks": INFERENCE_MASKS,
+    "test_time_augmentation": TEST_TIME_AUGMENTATIONS,
+    "place_source": PLACE_SOURCES,
+    "pick_prior": PICK_PRIORS,
+}
 
 
 @PreTrainedConfig.register_subclass("graph_transporter")

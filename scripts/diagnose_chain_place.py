@@ -89,9 +89,10 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from lerobot_graph_transporter.demonstrations.dagger import PolicyActor
+    from lerobot_graph_transporter.inference_overrides import InferenceOverrides
 
     torch.manual_seed(0)
-    actor = PolicyActor(args.policy_path, inference_masks=args.inference_masks)
+    actor = PolicyActor(args.policy_path, InferenceOverrides(inference_masks=args.inference_masks))
     env = gym.make(f"gym_deformable/{args.task}", disable_env_checker=True)
     rows = []
     for e in range(args.episodes):

@@ -22,6 +22,7 @@ from gym_deformable import MAX_EPISODE_STEPS as MAX_ACTIONS
 
 from lerobot_graph_transporter.demonstrations.dagger import PolicyActor
 from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED
+from lerobot_graph_transporter.inference_overrides import InferenceOverrides, add_inference_arguments
 
 
 def rollout(actor: PolicyActor, env, seed: int) -> dict:
@@ -60,13 +61,7 @@ def main() -> None:
     parser.add_argument("--task", required=True, choices=["Rope-v0", "RopeRing-v0"])
     parser.add_argument("--episodes", type=int, default=40, help="held-out tasks (seeds from 100,000)")
     parser.add_argument("--output", type=Path, default=None, help="write the per-episode traces here")
-    parser.add_argument(
-        "--policy.inference_masks",
-        dest="inference_masks",
-        default=None,
-        choices=["as_trained", "pick_only", "none"],
-        help="override the checkpoint's masks while it acts",
-    )
+    add_inference_arguments(parser)
     args = parser.parse_args()
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
@@ -74,7 +69,7 @@ def main() -> None:
     import gymnasium as gym
     from tqdm.auto import tqdm
 
-    actor = PolicyActor(args.policy_path, args.inference_masks)
+    actor = PolicyActor(args.policy_path, InferenceOverrides.from_args(args))
     env = gym.make(f"gym_deformable/{args.task}")
     episodes = [
         rollout(actor, env, EVAL_SEED + k)

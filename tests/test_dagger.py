@@ -12,6 +12,7 @@ from lerobot_graph_transporter.demonstrations.dagger import Behaviour, PolicyAct
 from lerobot_graph_transporter.demonstrations.episodes import run_task
 from lerobot_graph_transporter.demonstrations.generate import episodes_of, generate, load_sidecar, merge
 from lerobot_graph_transporter.demonstrations.plan import GenerationPlan, TaskSpec
+from lerobot_graph_transporter.inference_overrides import InferenceOverrides
 
 
 @pytest.fixture(scope="module")
@@ -150,7 +151,7 @@ def test_rollouts_can_act_with_inference_settings(checkpoint, tmp_path, settings
     sidecar, ds = load_sidecar(root), _load(root)
     assert all(sidecar["plan"][name] == value for name, value in settings.items())
     (episode,) = sidecar["episodes"]
-    actor = PolicyActor(checkpoint, **settings)
+    actor = PolicyActor(checkpoint, InferenceOverrides(**settings))
     assert all(getattr(actor.policy.config, name) == value for name, value in settings.items())
     plain = PolicyActor(checkpoint)
     env = DeformableEnv(object="rope")

@@ -317,7 +317,8 @@ def test_reproduce_adds_a_row_per_inference_masks_setting_of_the_same_checkpoint
     reproduce_module, trained = _stub_reproduce_stages(monkeypatch)
     calls = []
 
-    def fake_evaluate(checkpoint, root, repo_id, imitation_cache, eval_dir, inference_masks=None, **kw):
+    def fake_evaluate(checkpoint, root, repo_id, imitation_cache, eval_dir, overrides, **kw):
+        inference_masks = overrides.inference_masks
         calls.append((checkpoint.parent.name, inference_masks, imitation_cache.name, eval_dir.name))
         solved = [inference_masks is not None] * 3 + [True]  # the override solves three more tasks
         return {obj: {"e_pick": 0.05, "e_place": 0.04, "success_rate": sum(solved) / 4, "n_tasks": 4,
@@ -357,8 +358,8 @@ def test_reproduce_adds_a_test_time_augmentation_row_for_every_row(monkeypatch, 
     reproduce_module, trained = _stub_reproduce_stages(monkeypatch)
     calls = []
 
-    def fake_evaluate(checkpoint, root, repo_id, imitation_cache, eval_dir, inference_masks=None,
-                      test_time_augmentation=None, **kw):
+    def fake_evaluate(checkpoint, root, repo_id, imitation_cache, eval_dir, overrides, **kw):
+        inference_masks, test_time_augmentation = overrides.inference_masks, overrides.test_time_augmentation
         calls.append((eval_dir.name, checkpoint.parent.name, inference_masks, test_time_augmentation,
                       imitation_cache.name))
         solved = [test_time_augmentation is not None] * 2 + [False, True]

@@ -10,29 +10,21 @@ exactly those states to the training data.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+
+from lerobot_graph_transporter.inference_overrides import InferenceOverrides
 
 
 class PolicyActor:
     """obs dict of ``gym_deformable`` -> env action, through LeRobot's observation conversion
     and the checkpoint's own pre- and postprocessor (as ``lerobot-eval`` runs it, batch 1)."""
 
-    def __init__(
-        self,
-        path: str,
-        inference_masks: str | None = None,
-        device: str = "cpu",
-        test_time_augmentation: str | None = None,
-        place_source: str | None = None,
-        pick_prior: str | None = None,
-    ) -> None:
+    def __init__(self, path: str, overrides: InferenceOverrides | None = None, device: str = "cpu") -> None:
         from lerobot_graph_transporter.evaluation.imitation import load_policy
 
-        self.policy, self.preprocessor, self.postprocessor = load_policy(
-            path, device, inference_masks, test_time_augmentation, place_source, pick_prior
-        )
+        self.policy, self.preprocessor, self.postprocessor = load_policy(path, device, overrides)
 
     def reset(self) -> None:
         self.policy.reset()
@@ -64,31 +56,16 @@ class Behaviour:
     """Who acts during a generated episode when it is not the oracle alone (see GenerationPlan)."""
 
     policy_path: str
-    inference_masks: str | None = None
     oracle_share: float = 0.0
-    test_time_augmentation: str | None = None
-    place_source: str | None = None
-    pick_prior: str | None = None
+    overrides: InferenceOverrides = field(default_factory=InferenceOverrides)
 
 
-_ACTORS: dict[tuple[str | None, ...], PolicyActor] = {}
+_ACTORS: dict[tuple[str, InferenceOverrides], PolicyActor] = {}
 
 
 def actor_for(behaviour: Behaviour) -> PolicyActor:
     """One loaded checkpoint per process and setting: loading costs seconds, a task far less."""
-    key = (
-        behaviour.policy_path,
-        behaviour.inference_masks,
-        behaviour.test_time_augmentation,
-        behaviour.place_source,
-        behaviour.pick_prior,
-    )
+    key = (behaviour.policy_path, behaviour.overrides)
     if key not in _ACTORS:
-        _ACTORS[key] = PolicyActor(
-            behaviour.policy_path,
-            behaviour.inference_masks,
-            test_time_augmentation=behaviour.test_time_augmentation,
-            place_source=behaviour.place_source,
-            pick_prior=behaviour.pick_prior,
-        )
+        _ACTORS[key] = PolicyActor(behaviour.policy_path, behaviour.overrides)
     return _ACTORS[key]

@@ -7,13 +7,14 @@ tasks, and each task's seed depends only on (seed, task index), not on worker sc
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
 from gym_deformable.env import TASK_DESCRIPTIONS
 
 from lerobot_graph_transporter.demonstrations.dagger import Behaviour
+from lerobot_graph_transporter.inference_overrides import InferenceOverrides
 
 OBJECTS = ("rope", "ring")
 SPLITS = ("train", "val", "test")
@@ -37,7 +38,7 @@ class GenerationPlan:
     trained policy reaches after its own mistakes, which oracle demonstrations never show.
     ``oracle_share`` is the chance that a step executes the oracle's action instead (DAgger's
     beta); ``inference_masks``, ``test_time_augmentation``, ``place_source`` and ``pick_prior``
-    override the checkpoint's settings while it acts."""
+    (``InferenceOverrides``) replace the checkpoint's settings while it acts."""
 
     tasks_per_object: int = 500
     objects: tuple[str, ...] = OBJECTS
@@ -69,48 +70,20 @@ class GenerationPlan:
             raise ValueError(f"max_actions must be >= 1, got {self.max_actions}")
         if not 0.0 <= self.oracle_share <= 1.0:
             raise ValueError(f"--oracle-share must be in [0, 1], got {self.oracle_share}")
-        overrides = {
-            "inference_masks": self.inference_masks,
-            "test_time_augmentation": self.test_time_augmentation,
-            "place_source": self.place_source,
-            "pick_prior": self.pick_prior,
-        }
-        if self.behaviour_policy is None and (
-            any(v is not None for v in overrides.values()) or self.oracle_share
-        ):
-            raise ValueError(
-                "--policy.inference_masks, --policy.test_time_augmentation, --policy.place_source, "
-                "--policy.pick_prior and --oracle-share need --policy.path"
-            )
-        if all(v is None for v in overrides.values()):
-            return
-        from lerobot_graph_transporter.configuration_graph_transporter import (  # imports lerobot: lazily
-            INFERENCE_MASKS,
-            PICK_PRIORS,
-            PLACE_SOURCES,
-            TEST_TIME_AUGMENTATIONS,
-        )
+        overrides = self.overrides  # checks the values
+        if self.behaviour_policy is None and (overrides.given() or self.oracle_share):
+            flags = ", ".join(f"--policy.{name}" for name in asdict(overrides))
+            raise ValueError(f"{flags} and --oracle-share need --policy.path")
 
-        for name, allowed in (
-            ("inference_masks", INFERENCE_MASKS),
-            ("test_time_augmentation", TEST_TIME_AUGMENTATIONS),
-            ("place_source", PLACE_SOURCES),
-            ("pick_prior", PICK_PRIORS),
-        ):
-            if overrides[name] is not None and overrides[name] not in allowed:
-                raise ValueError(f"--policy.{name} must be one of {allowed}, got {overrides[name]!r}")
+    @property
+    def overrides(self) -> InferenceOverrides:
+        """The behaviour policy's inference settings (flat fields above, so plan.json stays flat)."""
+        return InferenceOverrides(**{f.name: getattr(self, f.name) for f in fields(InferenceOverrides)})
 
     def behaviour(self) -> Behaviour | None:
         if self.behaviour_policy is None:
             return None
-        return Behaviour(
-            self.behaviour_policy,
-            self.inference_masks,
-            self.oracle_share,
-            self.test_time_augmentation,
-            self.place_source,
-            self.pick_prior,
-        )
+        return Behaviour(self.behaviour_policy, self.oracle_share, self.overrides)
 
     @property
     def n_tasks(self) -> int:

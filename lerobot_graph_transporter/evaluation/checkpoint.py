@@ -16,6 +16,7 @@ from pathlib import Path
 
 from lerobot_graph_transporter.evaluation import lerobot_runs
 from lerobot_graph_transporter.evaluation.imitation import evaluate_imitation
+from lerobot_graph_transporter.inference_overrides import InferenceOverrides
 
 ENV_TASKS = {"rope": "Rope-v0", "ring": "RopeRing-v0"}
 EVAL_SEED = 100_000
@@ -50,18 +51,14 @@ def evaluate_checkpoint(
     device: str = "cpu",
     progress: bool = True,
     spent: Callable[[str, float], None] | None = None,
-    inference_masks: str | None = None,
-    test_time_augmentation: str | None = None,
+    overrides: InferenceOverrides | None = None,
     threads: int | None = None,
-    place_source: str | None = None,
-    pick_prior: str | None = None,
 ) -> dict[str, dict]:
     """``{object: {e_pick, e_place, n_frames, success_rate, n_tasks, ...}}`` for rope and ring.
 
     ``imitation_cache`` is a JSON file and ``eval_dir / <object>`` lerobot-eval's output folder;
     what exists is reused. ``spent(stage, seconds)`` is told the time of each part that ran.
-    ``inference_masks``, ``test_time_augmentation``, ``place_source`` and ``pick_prior`` override
-    the checkpoint's settings in both measurements (None keeps them). ``threads`` caps torch's CPU
+    ``overrides`` replace the checkpoint's settings in both measurements. ``threads`` caps torch's CPU
     threads in both (None: all cores), so that evaluations run side by side do not fight over the
     cores.
     """
@@ -82,26 +79,14 @@ def evaluate_checkpoint(
                 split,
                 device=device,
                 progress=progress,
-                inference_masks=inference_masks,
-                test_time_augmentation=test_time_augmentation,
-                place_source=place_source,
-                pick_prior=pick_prior,
+                overrides=overrides,
             )
         imitation_cache.parent.mkdir(parents=True, exist_ok=True)
         imitation_cache.write_text(json.dumps(errors, indent=2))
         if spent:
             spent("imitation", time.perf_counter() - t0)
     measured = {obj: dict(values) for obj, values in errors.items()}
-    overrides = {
-        name: value
-        for name, value in (
-            ("inference_masks", inference_masks),
-            ("test_time_augmentation", test_time_augmentation),
-            ("place_source", place_source),
-            ("pick_prior", pick_prior),
-        )
-        if value is not None
-    }
+    given = (overrides or InferenceOverrides()).given()
     for obj, task in ENV_TASKS.items():
         out = eval_dir / obj
         done = (out / "eval_info.json").exists()
@@ -117,7 +102,7 @@ def evaluate_checkpoint(
             batch_size=eval_batch_size,
             device=device,
             echo=progress,
-            policy_overrides=overrides or None,
+            policy_overrides=given or None,
             threads=threads,
         )
         if summary["n_tasks"] != eval_episodes:

@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import asdict
 from pathlib import Path
 
 from lerobot_graph_transporter.evaluation.results import NOTES_FILE
+from lerobot_graph_transporter.inference_overrides import InferenceOverrides, add_inference_arguments
 
 DEFAULT_OUTPUT = {"demo": Path("outputs/demo"), "paper": Path("outputs/reproduce")}
 
@@ -22,10 +24,7 @@ def _cmd_imitation(args: argparse.Namespace) -> int:
         args.split,
         args.batch_size,
         args.device,
-        inference_masks=args.inference_masks,
-        test_time_augmentation=args.test_time_augmentation,
-        place_source=args.place_source,
-        pick_prior=args.pick_prior,
+        overrides=InferenceOverrides.from_args(args),
     )
     print(f"| object | e_pick | e_place | frames ({args.split}) |\n|---|---|---|---|")
     for obj, e in errors.items():
@@ -40,13 +39,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from lerobot_graph_transporter.evaluation.metrics import wilson_interval
 
     # Another inference setting is another measurement: its own cache files, never the checkpoint's.
-    suffix = "" if args.inference_masks is None else f"_masks_{args.inference_masks}"
-    if args.test_time_augmentation is not None:
-        suffix += f"_tta_{args.test_time_augmentation}"
-    if args.place_source is not None:
-        suffix += f"_place_{args.place_source}"
-    if args.pick_prior is not None:
-        suffix += f"_pick_prior_{args.pick_prior}"
+    overrides = InferenceOverrides.from_args(args)
+    suffix = overrides.suffix()
     measured = evaluate_checkpoint(
         args.policy_path,
         args.dataset_root,
@@ -58,11 +52,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         eval_batch_size=args.eval_batch_size,
         split=args.split,
         device=args.device,
-        inference_masks=args.inference_masks,
-        test_time_augmentation=args.test_time_augmentation,
+        overrides=overrides,
         threads=args.threads,
-        place_source=args.place_source,
-        pick_prior=args.pick_prior,
     )
     lines = [
         "| object | e_pick | e_place | success | 95 % CI | tasks | mean actions (successful) |",
@@ -84,10 +75,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
                 "policy_path": str(args.policy_path),
                 "seed": args.seed,
                 "eval_batch_size": args.eval_batch_size,
-                "inference_masks": args.inference_masks,
-                "test_time_augmentation": args.test_time_augmentation,
-                "place_source": args.place_source,
-                "pick_prior": args.pick_prior,
+                **asdict(overrides),
                 "threads": args.threads,
                 **measured,
             },
@@ -283,51 +271,6 @@ def _add_dataset_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split", default="test", choices=["train", "val", "test"], help="split to measure on")
 
 
-def _add_inference_arguments(p: argparse.ArgumentParser) -> None:
-    """Inference-time settings that replace the checkpoint's (imitation and evaluate)."""
-    from lerobot_graph_transporter.configuration_graph_transporter import (
-        INFERENCE_MASKS,
-        PICK_PRIORS,
-        PLACE_SOURCES,
-        TEST_TIME_AUGMENTATIONS,
-    )
-
-    p.add_argument(
-        "--policy.inference_masks",
-        dest="inference_masks",
-        default=None,
-        choices=INFERENCE_MASKS,
-        help="masks the trained model applies when it acts (default: the checkpoint's setting); "
-        "pick_only leaves the goal mask M_g out, none both (docs/benchmarks.md section 3)",
-    )
-    p.add_argument(
-        "--policy.test_time_augmentation",
-        dest="test_time_augmentation",
-        default=None,
-        choices=TEST_TIME_AUGMENTATIONS,
-        help="average the pick and place maps over the images turned by quarter turns (rotations, 4 "
-        "forward passes per action) and also mirrored (dihedral, 8); default: the checkpoint's setting",
-    )
-    p.add_argument(
-        "--policy.place_source",
-        dest="place_source",
-        default=None,
-        choices=PLACE_SOURCES,
-        help="where the place comes from: the model's place map (model) or the pick carried along the "
-        "object from the current to the goal image (chain; not in the paper, docs/benchmarks.md "
-        "section 3); default: the checkpoint's setting",
-    )
-    p.add_argument(
-        "--policy.pick_prior",
-        dest="pick_prior",
-        default=None,
-        choices=PICK_PRIORS,
-        help="weight the pick map before its argmax: none, or chain (each object pixel's distance to "
-        "its target along the object, the oracle's pick rule; not in the paper, docs/benchmarks.md "
-        "section 3); default: the checkpoint's setting",
-    )
-
-
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "imitation",
@@ -336,7 +279,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--policy.path", dest="policy_path", required=True, help="checkpoint folder or Hub id")
     _add_dataset_arguments(p)
-    _add_inference_arguments(p)
+    add_inference_arguments(p)
     p.add_argument("--batch-size", type=int, default=16, help="frames per forward pass")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--output", default=None, help="also write the errors as JSON here")
@@ -355,7 +298,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--policy.path", dest="policy_path", type=Path, required=True, help="checkpoint folder")
     _add_dataset_arguments(p)
-    _add_inference_arguments(p)
+    add_inference_arguments(p)
     p.add_argument("--output-dir", type=Path, required=True, help="where the measurements are kept")
     p.add_argument("--eval-episodes", type=int, default=100, help="held-out tasks per object")
     p.add_argument("--seed", type=int, default=EVAL_SEED, help="seed of the first held-out task")

@@ -10,35 +10,20 @@ from gym_deformable import camera
 
 from lerobot_graph_transporter.demonstrations.generate import VIDEO_BACKEND, load_sidecar
 from lerobot_graph_transporter.evaluation.metrics import imitation_error
+from lerobot_graph_transporter.inference_overrides import InferenceOverrides
 
 
-def load_policy(
-    path: str | Path,
-    device: str = "cpu",
-    inference_masks: str | None = None,
-    test_time_augmentation: str | None = None,
-    place_source: str | None = None,
-    pick_prior: str | None = None,
-):
+def load_policy(path: str | Path, device: str = "cpu", overrides: InferenceOverrides | None = None):
     """A checkpoint folder (``.../pretrained_model``) or a Hub repo id, with its pre- and
-    postprocessor (the latter turns the policy's output into env actions). ``inference_masks``,
-    ``test_time_augmentation``, ``place_source`` and ``pick_prior`` replace the checkpoint's
-    settings (see ``GraphTransporterConfig``); None keeps them."""
+    postprocessor (the latter turns the policy's output into env actions), acting with
+    ``overrides`` in place of the checkpoint's own settings."""
     from lerobot.policies.factory import make_pre_post_processors
 
     from lerobot_graph_transporter.modeling_graph_transporter import GraphTransporterPolicy
 
     policy = GraphTransporterPolicy.from_pretrained(str(path))
     policy.config.device = device
-    for name, value in (
-        ("inference_masks", inference_masks),
-        ("test_time_augmentation", test_time_augmentation),
-        ("place_source", place_source),
-        ("pick_prior", pick_prior),
-    ):
-        if value is not None:
-            setattr(policy.config, name, value)
-            getattr(policy.config, f"validate_{name}")()
+    (overrides or InferenceOverrides()).apply(policy.config)
     policy.to(device).eval()
     preprocessor, postprocessor = make_pre_post_processors(
         policy.config,
@@ -57,10 +42,7 @@ def evaluate_imitation(
     batch_size: int = 16,
     device: str = "cpu",
     progress: bool = True,
-    inference_masks: str | None = None,
-    test_time_augmentation: str | None = None,
-    place_source: str | None = None,
-    pick_prior: str | None = None,
+    overrides: InferenceOverrides | None = None,
 ) -> dict[str, dict[str, float]]:
     """``{object: {"e_pick", "e_place", "n_frames"}}`` over every frame of the split."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -70,9 +52,7 @@ def evaluate_imitation(
     episode_object = {e["episode_index"]: e["object"] for e in sidecar["episodes"] if e["split"] == split}
     if not episode_object:
         raise ValueError(f"{root} has no episodes in split {split!r}")
-    policy, preprocessor, _ = load_policy(
-        policy_path, device, inference_masks, test_time_augmentation, place_source, pick_prior
-    )
+    policy, preprocessor, _ = load_policy(policy_path, device, overrides)
     dataset = LeRobotDataset(repo_id, root=root, episodes=sorted(episode_object), video_backend=VIDEO_BACKEND)
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
     errors: dict[str, dict[str, list[np.ndarray]]] = {}

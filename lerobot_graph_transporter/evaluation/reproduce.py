@@ -34,6 +34,7 @@ from lerobot_graph_transporter.evaluation.results import (
     results_markdown,
     write_results,
 )
+from lerobot_graph_transporter.inference_overrides import InferenceOverrides
 from lerobot_graph_transporter.keypoint_pretraining import DetectorTraining, pretrain_detector
 
 MODEL_ARGS = {
@@ -209,12 +210,8 @@ def reproduce(
         for tta in test_time_augmentation_rows
     ]
     for key, checkpoint, masks, tta in evaluations:
-        overrides = [
-            f"{name}={value}"
-            for name, value in (("inference_masks", masks), ("test_time_augmentation", tta))
-            if value is not None
-        ]
-        setting = f" with {', '.join(overrides)}" if overrides else ""
+        overrides = InferenceOverrides(inference_masks=masks, test_time_augmentation=tta)
+        setting = f" with {overrides.describe()}" if overrides.given() else ""
         print(
             f"[3/4] {key}: imitation error on the test split, lerobot-eval on "
             f"{preset.eval_episodes} held-out tasks per object{setting}",
@@ -232,8 +229,7 @@ def reproduce(
             device=device,
             progress=progress,
             spent=times.add,
-            inference_masks=masks,
-            test_time_augmentation=tta,
+            overrides=overrides,
         )
 
     print("[4/4] results and figures", flush=True)

@@ -1,0 +1,100 @@
+"""Settings a trained checkpoint can act with other than its own, in one place.
+
+The same weights are measured, rolled out and served under several inference settings (the
+masks kept, test-time augmentation, the place and pick rules of ``model.chain``); each setting
+is a ``GraphTransporterConfig`` field, so a loaded checkpoint takes it by assignment. Every
+command that loads a checkpoint takes the same ``--policy.<name>`` flags and passes one
+``InferenceOverrides`` on, instead of each listing the settings by hand. This module does not
+import lerobot at import time, so argument parsing and plan checks stay fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import asdict, dataclass, fields
+
+__all__ = ["InferenceOverrides", "add_inference_arguments"]
+
+# Per setting: the label of its own output files (another setting is another measurement) and
+# the help of its ``--policy.<name>`` flag.
+_LABELS = {
+    "inference_masks": "masks",
+    "test_time_augmentation": "tta",
+    "place_source": "place",
+    "pick_prior": "pick_prior",
+}
+_HELP = {
+    "inference_masks": "masks the trained model applies when it acts; pick_only leaves the goal mask M_g "
+    "out, none both (docs/benchmarks.md section 3)",
+    "test_time_augmentation": "average the pick and place maps over the images turned by quarter turns "
+    "(rotations, 4 forward passes per action) and also mirrored (dihedral, 8)",
+    "place_source": "where the place comes from: the model's place map (model) or the pick carried along "
+    "the object from the current to the goal image (chain; not in the paper, docs/benchmarks.md section 3)",
+    "pick_prior": "weight the pick map before its argmax: none, or chain (each object pixel's distance to "
+    "its target along the object, the oracle's pick rule; not in the paper, docs/benchmarks.md section 3)",
+}
+
+
+def _allowed() -> dict[str, tuple[str, ...]]:
+    from lerobot_graph_transporter.configuration_graph_transporter import INFERENCE_SETTINGS
+
+    return INFERENCE_SETTINGS
+
+
+@dataclass(frozen=True)
+class InferenceOverrides:
+    """Values that replace a checkpoint's own inference settings; None keeps the checkpoint's.
+    The fields are ``GraphTransporterConfig``'s of the same names (their docs say what each does);
+    values are checked on construction, whether the model has what a value needs when applied."""
+
+    inference_masks: str | None = None
+    test_time_augmentation: str | None = None
+    place_source: str | None = None
+    pick_prior: str | None = None
+
+    def __post_init__(self) -> None:
+        given = self.given()
+        if not given:
+            return
+        allowed = _allowed()
+        for name, value in given.items():
+            if value not in allowed[name]:
+                raise ValueError(f"--policy.{name} must be one of {allowed[name]}, got {value!r}")
+
+    def given(self) -> dict[str, str]:
+        """The settings that replace the checkpoint's, by field name."""
+        return {name: value for name, value in asdict(self).items() if value is not None}
+
+    def suffix(self) -> str:
+        """File-name suffix of a measurement under these settings (``""`` for the checkpoint's own)."""
+        return "".join(f"_{_LABELS[name]}_{value}" for name, value in self.given().items())
+
+    def describe(self) -> str:
+        """``"name=value, ..."`` of the given settings, for progress lines."""
+        return ", ".join(f"{name}={value}" for name, value in self.given().items())
+
+    def apply(self, config) -> None:
+        """Set the given values on a loaded ``GraphTransporterConfig`` and check each against the
+        model (e.g. masks it was not trained with)."""
+        for name, value in self.given().items():
+            setattr(config, name, value)
+            getattr(config, f"validate_{name}")()
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> InferenceOverrides:
+        """From the attributes ``add_inference_arguments`` adds."""
+        return cls(**{f.name: getattr(args, f.name) for f in fields(cls)})
+
+
+def add_inference_arguments(parser: argparse.ArgumentParser, condition: str = "") -> None:
+    """``--policy.<name>`` for each setting (default: the checkpoint's own); ``condition`` opens
+    each help text (e.g. ``"with --policy.path: "``)."""
+    allowed = _allowed()
+    for f in fields(InferenceOverrides):
+        parser.add_argument(
+            f"--policy.{f.name}",
+            dest=f.name,
+            default=None,
+            choices=allowed[f.name],
+            help=f"{condition}{_HELP[f.name]}; default: the checkpoint's setting",
+        )

@@ -1,0 +1,56 @@
+from __future__ import annotations
+
+import argparse
+from dataclasses import fields
+
+import pytest
+from test_policy import small_config
+
+from lerobot_graph_transporter.configuration_graph_transporter import INFERENCE_SETTINGS
+from lerobot_graph_transporter.inference_overrides import InferenceOverrides, add_inference_arguments
+
+
+def test_every_setting_is_a_config_field_with_its_allowed_values():
+    names = [f.name for f in fields(InferenceOverrides)]
+    assert names == list(INFERENCE_SETTINGS)
+    config = small_config()
+    for name, allowed in INFERENCE_SETTINGS.items():
+        assert getattr(config, name) in allowed  # the config's default is one of them
+
+
+def test_suffix_names_each_given_setting_as_the_recorded_evaluations_do():
+    assert InferenceOverrides().suffix() == "" and InferenceOverrides().given() == {}
+    both = InferenceOverrides(inference_masks="pick_only", place_source="chain", pick_prior="chain")
+    # docs/evaluations/*_goal_mask_off_at_inference_place_chain_pick_prior_chain_* came from these
+    assert both.suffix() == "_masks_pick_only_place_chain_pick_prior_chain"
+    assert InferenceOverrides(test_time_augmentation="dihedral").suffix() == "_tta_dihedral"
+    assert both.describe() == "inference_masks=pick_only, place_source=chain, pick_prior=chain"
+    assert hash(both) == hash(InferenceOverrides(**both.given()))  # a cache key for loaded actors
+
+
+@pytest.mark.parametrize("name", list(INFERENCE_SETTINGS))
+def test_unknown_values_are_refused_by_name(name):
+    with pytest.raises(ValueError, match=f"--policy.{name} must be one of"):
+        InferenceOverrides(**{name: "octagonal"})
+
+
+def test_apply_sets_the_values_and_checks_them_against_the_model():
+    config = small_config()
+    InferenceOverrides(pick_prior="chain", test_time_augmentation="rotations").apply(config)
+    assert (config.pick_prior, config.test_time_augmentation) == ("chain", "rotations")
+    assert config.place_source == "model"  # not given: the checkpoint's own kept
+    baseline = small_config(use_graph=False)
+    with pytest.raises(ValueError, match="leaves out masks this model does not have"):
+        InferenceOverrides(inference_masks="pick_only").apply(baseline)
+
+
+def test_arguments_parse_into_overrides_with_the_checkpoint_default():
+    parser = argparse.ArgumentParser()
+    add_inference_arguments(parser, condition="with --policy.path: ")
+    assert InferenceOverrides.from_args(parser.parse_args([])) == InferenceOverrides()
+    args = parser.parse_args(["--policy.place_source=chain", "--policy.inference_masks", "none"])
+    expected = InferenceOverrides(inference_masks="none", place_source="chain")
+    assert InferenceOverrides.from_args(args) == expected
+    assert "with --policy.path: " in parser.format_help()
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--policy.pick_prior=sometimes"])
