@@ -9,6 +9,7 @@ from lerobot.configs.types import FeatureType
 from lerobot.optim import AdamConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 
+from lerobot_graph_transporter.model.chain import CHAIN_LINKS
 from lerobot_graph_transporter.model.symmetry import SYMMETRIES
 
 KEYPOINT_SOURCES = ("learned", "ground_truth")
@@ -23,6 +24,7 @@ INFERENCE_SETTINGS: dict[str, tuple[str, ...]] = {
     "test_time_augmentation": TEST_TIME_AUGMENTATIONS,
     "place_source": PLACE_SOURCES,
     "pick_prior": PICK_PRIORS,
+    "chain_links": CHAIN_LINKS,
 }
 
 
@@ -92,6 +94,12 @@ class GraphTransporterConfig(PreTrainedConfig):
             picks the bead farthest from its goal, and on the rope's N goals the learned pick
             map alone rarely finds it (docs/benchmarks.md section 3). Reads the environment state
             as ``place_source`` does.
+        chain_links: Not in the paper; how ``model.chain`` joins an image's object points into
+            the chains of ``place_source``, ``pick_prior`` and ``chain_channels``. ``"straight"``
+            (default): the shortest chain by straight distances. ``"on_object"``: a link whose
+            segment crosses the table costs up to 11 times its length (``model.chain.
+            link_lengths``), so a bunched rope's chain follows the rope instead of zigzagging
+            between strokes that lie closer than its points are spaced.
         mask_std: Standard deviation of the Gaussian masks M_t and M_g, in the [-1, 1]
             normalised image frame (the authors' code: inverse std 10, i.e. 0.1).
         crop_size: Side of the query crop and of the place kernel, in pixels. The paper's 64 px
@@ -150,6 +158,7 @@ class GraphTransporterConfig(PreTrainedConfig):
     test_time_augmentation: str = "none"
     place_source: str = "model"
     pick_prior: str = "none"
+    chain_links: str = "straight"
     mask_std: float = 0.1
     crop_size: int = 32
     fcn_width: int = 16
@@ -219,6 +228,7 @@ class GraphTransporterConfig(PreTrainedConfig):
         self.validate_test_time_augmentation()
         self.validate_place_source()
         self.validate_pick_prior()
+        self.validate_chain_links()
         if self.knn >= self.num_keypoints:
             raise ValueError(f"knn ({self.knn}) must be smaller than num_keypoints ({self.num_keypoints})")
         if self.crop_size % 2:
@@ -267,6 +277,11 @@ class GraphTransporterConfig(PreTrainedConfig):
         """Also called after ``pick_prior`` is changed on a loaded checkpoint's config."""
         if self.pick_prior not in PICK_PRIORS:
             raise ValueError(f"pick_prior must be one of {PICK_PRIORS}, got {self.pick_prior!r}")
+
+    def validate_chain_links(self) -> None:
+        """Also called after ``chain_links`` is changed on a loaded checkpoint's config."""
+        if self.chain_links not in CHAIN_LINKS:
+            raise ValueError(f"chain_links must be one of {CHAIN_LINKS}, got {self.chain_links!r}")
 
     @property
     def pick_mask_at_inference(self) -> bool:

@@ -22,6 +22,7 @@ _LABELS = {
     "test_time_augmentation": "tta",
     "place_source": "place",
     "pick_prior": "pick_prior",
+    "chain_links": "links",
 }
 _HELP = {
     "inference_masks": "masks the trained model applies when it acts; pick_only leaves the goal mask M_g "
@@ -32,6 +33,9 @@ _HELP = {
     "the object from the current to the goal image (chain; not in the paper, docs/benchmarks.md section 3)",
     "pick_prior": "weight the pick map before its argmax: none, or chain (each object pixel's distance to "
     "its target along the object, the oracle's pick rule; not in the paper, docs/benchmarks.md section 3)",
+    "chain_links": "how the chains of place_source / pick_prior chain join an image's object points: "
+    "straight (shortest by straight distances) or on_object (links across the table cost more, so a "
+    "bunched rope is followed along itself; docs/benchmarks.md section 3)",
 }
 
 
@@ -51,6 +55,7 @@ class InferenceOverrides:
     test_time_augmentation: str | None = None
     place_source: str | None = None
     pick_prior: str | None = None
+    chain_links: str | None = None
 
     def __post_init__(self) -> None:
         given = self.given()

@@ -409,9 +409,10 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         """``chain_channels``: the (B, 4, H, W) arc-length maps of ``model.chain.fraction_maps``."""
         if not self.config.chain_channels:
             return None
+        self.config.validate_chain_links()
         kinds = self._object_kinds(batch, "chain_channels=true")
         maps = [
-            fraction_maps(cur, gol, closed, count)
+            fraction_maps(cur, gol, closed, count, links=self.config.chain_links)
             for cur, gol, (closed, count) in zip(*self._numpy_images(current, goal), kinds, strict=True)
         ]
         return torch.from_numpy(np.stack(maps)).to(current.device)
@@ -420,12 +421,13 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         """Per sample, ``model.chain.image_transfer`` of its images (None where one shows no
         object), when ``place_source`` or ``pick_prior`` is ``"chain"``; else None."""
         self.config.validate_pick_prior()
+        self.config.validate_chain_links()
         if self.config.place_source != "chain" and self.config.pick_prior != "chain":
             return None
         setting = f"place_source={self.config.place_source!r}, pick_prior={self.config.pick_prior!r}"
         kinds = self._object_kinds(batch, setting)
         return [
-            image_transfer(cur, gol, closed, count)
+            image_transfer(cur, gol, closed, count, links=self.config.chain_links)
             for cur, gol, (closed, count) in zip(*self._numpy_images(current, goal), kinds, strict=True)
         ]
 
@@ -443,7 +445,7 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         for cur, gol, (closed, count), transfer in zip(
             *self._numpy_images(current, goal), kinds, transfers, strict=True
         ):
-            weight = displacement_map(cur, gol, closed, count, transfer)
+            weight = displacement_map(cur, gol, closed, count, transfer, links=self.config.chain_links)
             maps.append(np.ones(cur.shape[:2], dtype=np.float32) if weight is None else weight)
         return torch.from_numpy(np.stack(maps)).to(current.device)
 

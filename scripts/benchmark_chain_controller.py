@@ -9,7 +9,8 @@ of the successful episodes. It tells how much of a policy's success with ``--pol
 chain`` is the learned pick's.
 
 Example: ``python scripts/benchmark_chain_controller.py --episodes 100 --seed 100000
---output docs/evaluations/chain_controller_tasks_100000.json``
+--output docs/evaluations/chain_controller_tasks_100000.json`` (``--links on_object`` for chains
+whose links follow the object, as ``--policy.chain_links=on_object``).
 """
 
 from __future__ import annotations
@@ -26,19 +27,20 @@ from tqdm.auto import tqdm
 
 from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED
 from lerobot_graph_transporter.evaluation.metrics import wilson_interval
-from lerobot_graph_transporter.model.chain import chain_action
+from lerobot_graph_transporter.model.chain import CHAIN_LINKS, chain_action
 
 TASKS = {"rope": "gym_deformable/Rope-v0", "ring": "gym_deformable/RopeRing-v0"}
 
 
-def episode(env, seed: int) -> dict:
-    """One task with the chain controller; the env's success, actions used and goal shape."""
+def episode(env, seed: int, links: str = "straight") -> dict:
+    """One task with the chain controller (its chains joined as ``links`` says); the env's
+    success, actions used and goal shape."""
     obs, info = env.reset(seed=seed)
     unwrapped = env.unwrapped
     closed, count = unwrapped.is_ring, unwrapped.n_beads
     actions = 0
     while not info["is_success"] and actions < MAX_EPISODE_STEPS:
-        act = chain_action(obs["pixels"]["top"] / 255.0, obs["pixels"]["goal"] / 255.0, closed, count)
+        act = chain_action(obs["pixels"]["top"] / 255.0, obs["pixels"]["goal"] / 255.0, closed, count, links)
         if act is None:  # nothing to see: count it as a failed episode
             break
         pick, place = (camera.pixel_to_table(rc) for rc in act)
@@ -52,9 +54,9 @@ def episode(env, seed: int) -> dict:
     }
 
 
-def summary(results: dict[str, list[dict]], seed: int) -> dict:
+def summary(results: dict[str, list[dict]], seed: int, links: str = "straight") -> dict:
     """``graph-transporter evaluate``'s summary.json layout (without the imitation errors)."""
-    out: dict = {"controller": "model.chain.chain_action", "seed": seed}
+    out: dict = {"controller": "model.chain.chain_action", "seed": seed, "chain_links": links}
     for obj, episodes in results.items():
         solved = [e for e in episodes if e["success"]]
         out[obj] = {
@@ -83,6 +85,13 @@ def main(argv: list[str] | None = None) -> int:
         "object: successes, episode_successes, episode_actions, ...; plus each episode's goal shape), "
         "so that graph-transporter compare, scripts/pool_seeds.py and scripts/success_by_shape.py read it",
     )
+    parser.add_argument(
+        "--links",
+        default="straight",
+        choices=CHAIN_LINKS,
+        help="how each image's points are joined into a chain (as --policy.chain_links): straight, or "
+        "on_object (links across the table cost more)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     if args.episodes < 1:
@@ -91,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     for obj in args.objects:
         env = gym.make(TASKS[obj], disable_env_checker=True)
         episodes = [
-            episode(env, args.seed + i)
+            episode(env, args.seed + i, args.links)
             for i in tqdm(range(args.episodes), desc=f"chain controller, {obj}", disable=args.no_progress)
         ]
         env.close()
@@ -107,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         print("  " + ", ".join(f"{shape} {wins[shape]}/{n}" for shape, n in sorted(tasks.items())))
     if args.output:
         args.output.parent.mkdir(parents=True, exist_ok=True)
-        args.output.write_text(json.dumps(summary(results, args.seed), indent=2))
+        args.output.write_text(json.dumps(summary(results, args.seed, args.links), indent=2))
         print(f"written to {args.output}")
     return 0
 

@@ -24,6 +24,7 @@ def test_suffix_names_each_given_setting_as_the_recorded_evaluations_do():
     # docs/evaluations/*_goal_mask_off_at_inference_place_chain_pick_prior_chain_* came from these
     assert both.suffix() == "_masks_pick_only_place_chain_pick_prior_chain"
     assert InferenceOverrides(test_time_augmentation="dihedral").suffix() == "_tta_dihedral"
+    assert InferenceOverrides(chain_links="on_object").suffix() == "_links_on_object"
     assert both.describe() == "inference_masks=pick_only, place_source=chain, pick_prior=chain"
     assert hash(both) == hash(InferenceOverrides(**both.given()))  # a cache key for loaded actors
 
@@ -54,3 +55,12 @@ def test_arguments_parse_into_overrides_with_the_checkpoint_default():
     assert "with --policy.path: " in parser.format_help()
     with pytest.raises(SystemExit):
         parser.parse_args(["--policy.pick_prior=sometimes"])
+
+
+def test_a_generation_plan_has_a_field_for_every_setting():
+    from lerobot_graph_transporter.demonstrations.plan import GenerationPlan
+
+    last = {name: allowed[-1] for name, allowed in INFERENCE_SETTINGS.items()}
+    plan = GenerationPlan(behaviour_policy="ckpt", **last)
+    assert plan.overrides.given() == last
+    assert GenerationPlan.from_json(plan.to_json()) == plan  # saved beside a dataset, read back

@@ -194,3 +194,44 @@ def test_displacement_map_is_largest_at_the_pixels_farthest_from_their_goal():
     assert weight[middle[0], middle[1]] < 0.1 * weight.max()  # in place already
     assert (weight[current.max(-1) - current.min(-1) <= 60 / 255] == 0).all()  # zero off the object
     assert displacement_map(np.full((32, 32, 3), 0.8), target, closed=False, count=24) is None
+
+
+def _hairpin() -> tuple[np.ndarray, np.ndarray]:
+    """A rope folded back on itself: two arms 6 px apart (rows 10 and 16, 3 px wide) joined by a
+    bend, its points spaced 8 px along each arm and staggered by half that between the arms, so
+    that hopping from arm to arm is shorter than walking along either."""
+    mask = np.zeros((40, 80), dtype=bool)
+    mask[9:12, 10:52] = mask[15:18, 10:52] = mask[9:18, 49:52] = True
+    arm_a = [(10.5, c) for c in np.arange(12.0, 48.0, 8.0)]
+    arm_b = [(16.5, c + 4.0) for c in np.arange(12.0, 48.0, 8.0)]
+    return np.array(arm_a + [(13.5, 50.5)] + arm_b[::-1]), mask
+
+
+def test_on_object_links_follow_a_folded_rope_where_straight_ones_zigzag():
+    from lerobot_graph_transporter.model.chain import OFF_OBJECT_PENALTY, link_lengths
+
+    points, mask = _hairpin()
+    n = len(points)
+    straight = chain_order(points, closed=False)
+    assert not _same_chain(straight, n, closed=False)  # the shortest chain hops between the arms
+    assert _same_chain(chain_order(points, closed=False, mask=mask), n, closed=False)
+    lengths, plain = link_lengths(points, mask), link_lengths(points)
+    assert np.allclose(plain, np.linalg.norm(points[:, None] - points[None], axis=-1))
+    assert np.isclose(lengths[0, 1], plain[0, 1])  # along an arm: on the object all the way
+    hop = lengths[0, n - 1] / plain[0, n - 1]  # arm to arm: the middle of the link is table
+    assert 1.0 + 0.2 * OFF_OBJECT_PENALTY < hop < 1.0 + OFF_OBJECT_PENALTY
+
+
+def test_image_chains_take_the_links_setting():
+    env = gym.make("gym_deformable/Rope-v0", disable_env_checker=True)
+    obs, _ = env.reset(seed=3)
+    env.close()
+    current, goal = obs["pixels"]["top"] / 255.0, obs["pixels"]["goal"] / 255.0
+    from lerobot_graph_transporter.model.chain import image_transfer
+
+    for links in ("straight", "on_object"):
+        transfer = image_transfer(current, goal, False, 24, links=links)
+        assert transfer is not None and len(transfer.current) == 24
+        assert chain_action(current, goal, False, 24, links=links) is not None
+    with pytest.raises(ValueError, match="links must be one of"):
+        image_transfer(current, goal, False, 24, links="geodesic")

@@ -87,6 +87,7 @@ def test_plugin_is_found_by_lerobots_discovery():
         ({"test_time_augmentation": "flips"}, "test_time_augmentation must be one of"),
         ({"place_source": "oracle"}, "place_source must be one of"),
         ({"pick_prior": "keypoints"}, "pick_prior must be one of"),
+        ({"chain_links": "geodesic"}, "chain_links must be one of"),
     ],
 )
 def test_invalid_config_values_are_rejected(kwargs, message):
@@ -344,6 +345,38 @@ def test_chain_pick_prior_weights_the_pick_map_by_the_distance_to_go(tmp_path):
         assert torch.equal(rc, pick_rc[i])
     loaded.config.pick_prior = "oracle"
     with pytest.raises(ValueError, match="pick_prior must be one of"):
+        loaded.select_action(batch)
+
+
+def test_chain_links_reach_the_chains_of_every_chain_setting(tmp_path, monkeypatch):
+    import lerobot_graph_transporter.modeling_graph_transporter as modeling
+
+    seen = []
+
+    def recording(name):
+        original = getattr(modeling, name)
+
+        def wrapper(*args, **kwargs):
+            seen.append((name, kwargs.get("links")))
+            return original(*args, **kwargs)
+
+        return wrapper
+
+    for name in ("image_transfer", "fraction_maps"):
+        monkeypatch.setattr(modeling, name, recording(name))
+    torch.manual_seed(0)
+    loaded = _saved_and_loaded(GraphTransporterPolicy(small_config(chain_channels=True)), tmp_path)
+    loaded.eval()
+    batch = _rendered_batch()
+    loaded.config.place_source, loaded.config.pick_prior = "chain", "chain"
+    loaded.select_action(batch)
+    assert sorted(set(seen)) == [("fraction_maps", "straight"), ("image_transfer", "straight")]
+    seen.clear()
+    loaded.config.chain_links = "on_object"  # read at every call, as evaluate sets it
+    loaded.select_action(batch)
+    assert sorted(set(seen)) == [("fraction_maps", "on_object"), ("image_transfer", "on_object")]
+    loaded.config.chain_links = "geodesic"
+    with pytest.raises(ValueError, match="chain_links must be one of"):
         loaded.select_action(batch)
 
 

@@ -37,8 +37,8 @@ class GenerationPlan:
     visited state labelled with the oracle's action (DAgger's data aggregation): the states a
     trained policy reaches after its own mistakes, which oracle demonstrations never show.
     ``oracle_share`` is the chance that a step executes the oracle's action instead (DAgger's
-    beta); ``inference_masks``, ``test_time_augmentation``, ``place_source`` and ``pick_prior``
-    (``InferenceOverrides``) replace the checkpoint's settings while it acts."""
+    beta); ``inference_masks`` ... ``chain_links`` (one field per ``InferenceOverrides`` setting)
+    replace the checkpoint's settings while it acts."""
 
     tasks_per_object: int = 500
     objects: tuple[str, ...] = OBJECTS
@@ -52,6 +52,7 @@ class GenerationPlan:
     test_time_augmentation: str | None = None
     place_source: str | None = None
     pick_prior: str | None = None
+    chain_links: str | None = None
 
     def __post_init__(self) -> None:
         if self.tasks_per_object < 1:

@@ -9,6 +9,9 @@ direction (and, for a ring, from the start) that lies closest to the current one
 best-correspondence rule as the oracle's, and a pick point is carried from its position along
 the current chain to the same position along the goal chain (``chain_place``); the same chains
 give the oracle's whole rule (``chain_action``) and a model's input maps (``fraction_maps``).
+A rope lying bunched has strokes closer than its points are spaced, and the shortest chain by
+straight distances then zigzags between them; ``links="on_object"`` makes links that cross the
+table cost more (``link_lengths``), so the chain follows the rope (docs/benchmarks.md section 3).
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
+    "CHAIN_LINKS",
     "ChainTransfer",
     "chain_action",
     "chain_order",
@@ -23,6 +27,8 @@ __all__ = [
     "displacement_map",
     "fraction_maps",
     "image_transfer",
+    "link_lengths",
+    "object_mask",
     "object_pixels",
     "object_points",
     "resample_chain",
@@ -32,11 +38,10 @@ __all__ = [
 _SAMPLES = 64
 
 
-def _path_length(points: np.ndarray, order: np.ndarray, closed: bool) -> float:
-    p = points[order]
-    length = float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
+def _path_length(dist: np.ndarray, order: np.ndarray, closed: bool) -> float:
+    length = float(dist[order[:-1], order[1:]].sum())
     if closed:
-        length += float(np.linalg.norm(p[-1] - p[0]))
+        length += float(dist[order[-1], order[0]])
     return length
 
 
@@ -59,15 +64,40 @@ def _two_opt(dist: np.ndarray, order: list[int], closed: bool) -> list[int]:
     return order
 
 
-def chain_order(points: np.ndarray, closed: bool, starts: int | None = None) -> np.ndarray:
+OFF_OBJECT_PENALTY: float = 10.0
+"""``link_lengths``: a link whose straight segment lies wholly off the object costs this many
+times its length more."""
+
+
+def link_lengths(points: np.ndarray, mask: np.ndarray | None = None, samples: int = 12) -> np.ndarray:
+    """``(K, K)`` cost of joining each two of ``(K, 2)`` points in a chain: their distance, and,
+    with ``mask`` (``(H, W)`` bool, the object's pixels, points in (row, col) pixel units), that
+    distance times ``1 + OFF_OBJECT_PENALTY x`` the share of the segment between them that runs
+    over the table. Consecutive points of a crumpled rope are joined along the rope; the
+    shortest chain otherwise jumps across gaps between strokes that lie close."""
+    points = np.asarray(points, dtype=np.float64)
+    dist = np.linalg.norm(points[:, None] - points[None], axis=-1)
+    if mask is None:
+        return dist
+    t = np.linspace(0.0, 1.0, samples)[:, None, None, None]
+    along = points[None, :, None] + t * (points[None, None, :] - points[None, :, None])  # (S, K, K, 2)
+    rows = np.clip(np.floor(along[..., 0]).astype(int), 0, mask.shape[0] - 1)
+    cols = np.clip(np.floor(along[..., 1]).astype(int), 0, mask.shape[1] - 1)
+    off = 1.0 - mask[rows, cols].mean(axis=0)
+    return dist * (1.0 + OFF_OBJECT_PENALTY * off)
+
+
+def chain_order(
+    points: np.ndarray, closed: bool, starts: int | None = None, mask: np.ndarray | None = None
+) -> np.ndarray:
     """Visiting order of ``(K, 2)`` points along a short open path (``closed=False``) or closed
     tour: the nearest-neighbour walk from every point (or from the first ``starts`` points only),
-    each improved by 2-opt, the shortest kept."""
+    each improved by 2-opt, the shortest kept; lengths are ``link_lengths`` (``mask`` there)."""
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 2 or len(points) < 2:
         raise ValueError(f"points must be (K >= 2, 2), got {points.shape}")
     n = len(points)
-    dist = np.linalg.norm(points[:, None] - points[None], axis=-1)
+    dist = link_lengths(points, mask)
     best, best_length = None, np.inf
     for start in range(n if starts is None else min(starts, n)):
         order, free = [start], np.ones(n, dtype=bool)
@@ -77,7 +107,7 @@ def chain_order(points: np.ndarray, closed: bool, starts: int | None = None) -> 
             order.append(nxt)
             free[nxt] = False
         candidate = np.array(_two_opt(dist, order, closed))
-        length = _path_length(points, candidate, closed)
+        length = _path_length(dist, candidate, closed)
         if length < best_length - 1e-12:
             best, best_length = candidate, length
     assert best is not None
@@ -135,7 +165,8 @@ class ChainTransfer:
     """The current and goal points as aligned chains; ``__call__`` maps a current point to its
     goal position (same units as the points). ``smooth`` applies ``smooth_chain`` to both chains
     (for points spread over the object's pixels; exact bead or keypoint positions need none);
-    ``starts`` is ``chain_order``'s."""
+    ``starts`` is ``chain_order``'s, ``masks`` the current and goal images' object masks for
+    ``link_lengths`` (None: straight distances)."""
 
     def __init__(
         self,
@@ -144,13 +175,15 @@ class ChainTransfer:
         closed: bool,
         smooth: bool = False,
         starts: int | None = None,
+        masks: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> None:
         current = np.asarray(current, dtype=np.float64)
         goal = np.asarray(goal, dtype=np.float64)
+        mask_current, mask_goal = masks if masks is not None else (None, None)
         self.closed = closed
         self.points = current  # as given, before ordering and smoothing
-        self.current = current[chain_order(current, closed, starts)]
-        goal_chain = goal[chain_order(goal, closed, starts)]
+        self.current = current[chain_order(current, closed, starts, mask_current)]
+        goal_chain = goal[chain_order(goal, closed, starts, mask_goal)]
         if smooth:
             self.current, goal_chain = smooth_chain(self.current, closed), smooth_chain(goal_chain, closed)
         c = resample_chain(self.current, closed)
@@ -183,11 +216,29 @@ class ChainTransfer:
 SATURATION_THRESHOLD: float = 60 / 255
 
 
-def object_pixels(image: np.ndarray) -> np.ndarray:
-    """``(N, 2)`` integer (row, col) of the object's pixels of a ``(H, W, 3)`` RGB image in [0, 1]."""
+def object_mask(image: np.ndarray) -> np.ndarray:
+    """``(H, W)`` bool: the object's pixels of a ``(H, W, 3)`` RGB image in [0, 1]."""
     if image.ndim != 3 or image.shape[-1] != 3:
         raise ValueError(f"image must be (H, W, 3), got {image.shape}")
-    return np.argwhere(image.max(axis=-1) - image.min(axis=-1) > SATURATION_THRESHOLD)
+    return image.max(axis=-1) - image.min(axis=-1) > SATURATION_THRESHOLD
+
+
+def object_pixels(image: np.ndarray) -> np.ndarray:
+    """``(N, 2)`` integer (row, col) of the object's pixels of a ``(H, W, 3)`` RGB image in [0, 1]."""
+    return np.argwhere(object_mask(image))
+
+
+def _dilated(mask: np.ndarray) -> np.ndarray:
+    """``mask`` grown by one pixel (8-neighbourhood): the edges of the rope, antialiased or
+    shaded below the threshold, count as on it."""
+    padded = np.pad(mask, 1)
+    height, width = mask.shape
+    out = np.zeros_like(mask)
+    for dr in range(3):
+        for dc in range(3):
+            out |= padded[dr : dr + height, dc : dc + width]
+    return out
+
 
 
 def object_points(image: np.ndarray, count: int) -> np.ndarray:
@@ -205,37 +256,58 @@ def object_points(image: np.ndarray, count: int) -> np.ndarray:
     return pixels[chosen]
 
 
+CHAIN_LINKS = ("straight", "on_object")
+"""How an image's points are joined into a chain: by straight distances, or by ``link_lengths``
+over the object's mask (links across the table cost more)."""
+
+
 def image_transfer(
-    current: np.ndarray, goal: np.ndarray, closed: bool, count: int, starts: int | None = None
+    current: np.ndarray,
+    goal: np.ndarray,
+    closed: bool,
+    count: int,
+    starts: int | None = None,
+    links: str = "straight",
 ) -> ChainTransfer | None:
     """``ChainTransfer`` over the ``object_points`` of a current and a goal image (smoothed), in
-    pixel (row, col) units, or None when either image shows fewer than 3 object pixels."""
+    pixel (row, col) units, the points joined as ``links`` says (``CHAIN_LINKS``), or None when
+    either image shows fewer than 3 object pixels."""
+    if links not in CHAIN_LINKS:
+        raise ValueError(f"links must be one of {CHAIN_LINKS}, got {links!r}")
     points_current, points_goal = object_points(current, count), object_points(goal, count)
     if len(points_current) < 3 or len(points_goal) < 3:
         return None
-    return ChainTransfer(points_current, points_goal, closed, smooth=True, starts=starts)
+    masks = None
+    if links == "on_object":
+        masks = (_dilated(object_mask(current)), _dilated(object_mask(goal)))
+    return ChainTransfer(points_current, points_goal, closed, smooth=True, starts=starts, masks=masks)
 
 
 def chain_place(
-    current: np.ndarray, goal: np.ndarray, pick_rc: np.ndarray, closed: bool, count: int
+    current: np.ndarray,
+    goal: np.ndarray,
+    pick_rc: np.ndarray,
+    closed: bool,
+    count: int,
+    links: str = "straight",
 ) -> np.ndarray | None:
     """Place pixel (float row, col) for a pick pixel's centre, carried along the object from the
     current to the goal image (``image_transfer``), or None when either image shows fewer than 3
     object pixels."""
-    transfer = image_transfer(current, goal, closed, count)
+    transfer = image_transfer(current, goal, closed, count, links=links)
     if transfer is None:
         return None
     return transfer(np.asarray(pick_rc, dtype=np.float64) + 0.5)
 
 
 def chain_action(
-    current: np.ndarray, goal: np.ndarray, closed: bool, count: int
+    current: np.ndarray, goal: np.ndarray, closed: bool, count: int, links: str = "straight"
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """The paper's oracle (Algorithm 1) on image chains instead of bead positions: of the
     current image's ``object_points``, pick the one whose chain target is farthest, and place
     it there. Pixel (row, col) floats, or None when either image shows fewer than 3 object
     pixels. No learning: the reference for what the geometry alone achieves."""
-    transfer = image_transfer(current, goal, closed, count)
+    transfer = image_transfer(current, goal, closed, count, links=links)
     if transfer is None:
         return None
     points = transfer.points
@@ -250,12 +322,13 @@ def displacement_map(
     closed: bool,
     count: int,
     transfer: ChainTransfer | None = None,
+    links: str = "straight",
 ) -> np.ndarray | None:
     """``(H, W)`` map of how far (in pixels) each object pixel of the current image is from its
     chain target (``image_transfer``, or ``transfer`` when one is given), zero off the object: the
     oracle's pick criterion (the point farthest from where it belongs) for every pixel, to weight
     a learned pick map with. None when either image shows fewer than 3 object pixels."""
-    transfer = transfer or image_transfer(current, goal, closed, count)
+    transfer = transfer or image_transfer(current, goal, closed, count, links=links)
     if transfer is None:
         return None
     pixels = object_pixels(current)
@@ -283,7 +356,9 @@ FRACTION_CHANNELS: int = 4
 """``fraction_maps`` channels: cos and sin of the phase, for the current and the goal image."""
 
 
-def fraction_maps(current: np.ndarray, goal: np.ndarray, closed: bool, count: int) -> np.ndarray:
+def fraction_maps(
+    current: np.ndarray, goal: np.ndarray, closed: bool, count: int, links: str = "straight"
+) -> np.ndarray:
     """``(4, H, W)`` maps of how far along the object each object pixel is, for a model's input.
 
     Channels: cos and sin of the phase at each current-image object pixel, then the same for the
@@ -297,7 +372,7 @@ def fraction_maps(current: np.ndarray, goal: np.ndarray, closed: bool, count: in
     maps = np.zeros((FRACTION_CHANNELS, height, width), dtype=np.float32)
     # The first points of a farthest-point sample are the object's extremes, so walks from 8 of
     # them order it as well as from all and keep this cheap enough to run on every training sample.
-    transfer = image_transfer(current, goal, closed, count, starts=8)
+    transfer = image_transfer(current, goal, closed, count, starts=8, links=links)
     if transfer is None:
         return maps
     scale = 2 * np.pi if closed else np.pi
