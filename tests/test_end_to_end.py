@@ -264,11 +264,13 @@ def test_evaluate_with_other_inference_masks_keeps_its_own_measurements(trained,
     summary = json.loads((out / "summary_place_chain.json").read_text())
     assert summary["place_source"] == "chain" and summary["ring"]["n_tasks"] == 1
     assert "'place_source': 'chain'" in (out / "eval_place_chain" / "ring.log").read_text()
-    # and the chain pick prior
-    assert cli_main([*args[:-1], "--policy.pick_prior=chain"]) == 0
-    summary = json.loads((out / "summary_pick_prior_chain.json").read_text())
-    assert summary["pick_prior"] == "chain" and summary["rope"]["n_tasks"] == 1
-    assert "'pick_prior': 'chain'" in (out / "eval_pick_prior_chain" / "rope.log").read_text()
+    # and the chain pick prior, here with chains linked along the object
+    assert cli_main([*args[:-1], "--policy.pick_prior=chain", "--policy.chain_links=on_object"]) == 0
+    summary = json.loads((out / "summary_pick_prior_chain_links_on_object.json").read_text())
+    assert summary["pick_prior"] == "chain" and summary["chain_links"] == "on_object"
+    assert summary["rope"]["n_tasks"] == 1
+    log = (out / "eval_pick_prior_chain_links_on_object" / "rope.log").read_text()
+    assert "'pick_prior': 'chain'" in log and "'chain_links': 'on_object'" in log
 
 
 def test_evaluate_caps_the_threads_of_both_measurements(tmp_path, monkeypatch, capsys):

@@ -121,7 +121,7 @@ def test_the_chain_controller_solves_a_line_to_v_task_and_the_script_reports_it(
     from lerobot_graph_transporter.evaluation.commands import load_run
 
     payload = load_run("chain", out)  # the summary format the comparison tools read
-    assert payload["seed"] == 7
+    assert payload["seed"] == 7 and payload["chain_links"] == "straight"
     printed = capsys.readouterr().out
     for obj in ("rope", "ring"):
         run = payload[obj]
