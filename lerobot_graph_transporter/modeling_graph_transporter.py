@@ -435,17 +435,19 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         self, batch: dict[str, Tensor], current: Tensor, goal: Tensor, transfers: list | None = None
     ) -> Tensor | None:
         """``pick_prior="chain"``: (B, H, W) distance of each object pixel to its chain target
-        (``model.chain.displacement_map``), all ones where an image shows no object; else None."""
+        (``model.chain.displacement_map`` on ``transfers``, ``_transfers``' chains, built here when
+        not given), all ones where an image shows no object; else None."""
         self.config.validate_pick_prior()
         if self.config.pick_prior != "chain":
             return None
+        if transfers is None:
+            transfers = self._transfers(batch, current, goal)
         kinds = self._object_kinds(batch, "pick_prior='chain'")
         maps = []
-        transfers = transfers or [None] * len(kinds)
         for cur, gol, (closed, count), transfer in zip(
             *self._numpy_images(current, goal), kinds, transfers, strict=True
         ):
-            weight = displacement_map(cur, gol, closed, count, transfer, links=self.config.chain_links)
+            weight = None if transfer is None else displacement_map(cur, gol, closed, count, transfer)
             maps.append(np.ones(cur.shape[:2], dtype=np.float32) if weight is None else weight)
         return torch.from_numpy(np.stack(maps)).to(current.device)
 

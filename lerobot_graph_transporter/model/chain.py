@@ -240,7 +240,6 @@ def _dilated(mask: np.ndarray) -> np.ndarray:
     return out
 
 
-
 def object_points(image: np.ndarray, count: int) -> np.ndarray:
     """``count`` pixel centres ``(row, col)`` spread over the object's pixels of a ``(H, W, 3)``
     RGB image in [0, 1] by farthest-point sampling (from the top-most pixel, so deterministic);
