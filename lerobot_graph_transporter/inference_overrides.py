@@ -86,6 +86,24 @@ class InferenceOverrides:
             getattr(config, f"validate_{name}")()
 
     @classmethod
+    def parse(cls, text: str) -> InferenceOverrides:
+        """From ``"name=value,name=value"`` (``--policy.`` before a name is allowed), e.g.
+        ``"place_source=chain,pick_prior=chain"``; a clear error names what is wrong."""
+        names = [f.name for f in fields(cls)]
+        values: dict[str, str] = {}
+        for part in (p.strip() for p in text.split(",")):
+            name, sep, value = part.partition("=")
+            name = name.strip().removeprefix("--").removeprefix("policy.")
+            if not sep or not value.strip():
+                raise ValueError(f"{part!r} in {text!r} is not name=value")
+            if name not in names:
+                raise ValueError(f"unknown inference setting {name!r} in {text!r}; choose from {names}")
+            if name in values:
+                raise ValueError(f"{name} given twice in {text!r}")
+            values[name] = value.strip()
+        return cls(**values)
+
+    @classmethod
     def from_args(cls, args: argparse.Namespace) -> InferenceOverrides:
         """From the attributes ``add_inference_arguments`` adds."""
         return cls(**{f.name: getattr(args, f.name) for f in fields(cls)})

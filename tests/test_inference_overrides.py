@@ -64,3 +64,21 @@ def test_a_generation_plan_has_a_field_for_every_setting():
     plan = GenerationPlan(behaviour_policy="ckpt", **last)
     assert plan.overrides.given() == last
     assert GenerationPlan.from_json(plan.to_json()) == plan  # saved beside a dataset, read back
+
+
+def test_parse_reads_name_value_pairs_and_names_what_is_wrong():
+    text = "chain_links=on_object, --policy.place_source=chain,policy.pick_prior=chain"
+    parsed = InferenceOverrides.parse(text)
+    assert parsed == InferenceOverrides(place_source="chain", chain_links="on_object", pick_prior="chain")
+    # in field order, whatever the order given: the same settings name the same files
+    assert parsed.suffix() == "_place_chain_pick_prior_chain_links_on_object"
+    for text, message in (
+        ("", "is not name=value"),
+        ("place_source", "is not name=value"),
+        ("place_source=", "is not name=value"),
+        ("place=chain", "unknown inference setting 'place'"),
+        ("place_source=chain,place_source=model", "given twice"),
+        ("chain_links=curved", "chain_links must be one of"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            InferenceOverrides.parse(text)

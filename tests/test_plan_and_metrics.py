@@ -496,3 +496,84 @@ def test_success_vs_actions_draws_one_panel_per_object_and_skips_rows_without_ep
     assert out == tmp_path / "s.png" and out.stat().st_size > 1000
     assert success_vs_actions({"baseline": {"rope": {"success_rate": 0.5}}}, tmp_path / "n.png") is None
     assert not (tmp_path / "n.png").exists()
+
+
+def test_reproduce_rows_re_evaluate_a_trained_model_with_any_inference_settings(monkeypatch, tmp_path):
+    """``rows`` rows come after the fixed ones, once each, with exactly their settings (not
+    multiplied by the test-time-augmentation rows), under their own keys, caches and titles, and
+    reach results.json/md, the paired table and the figures' legend."""
+    from lerobot_graph_transporter.inference_overrides import InferenceOverrides
+
+    reproduce_module, trained = _stub_reproduce_stages(monkeypatch)
+    legends = []
+    monkeypatch.setattr(reproduce_module.figures, "make_all",
+                        lambda *a, titles, **k: legends.append(titles) or [])
+    calls = []
+
+    def fake_evaluate(checkpoint, root, repo_id, imitation_cache, eval_dir, overrides, **kw):
+        calls.append((eval_dir.name, checkpoint.parent.name, overrides, imitation_cache.name))
+        solved = [overrides.place_source == "chain"] * 2 + [False, True]
+        return {obj: {"e_pick": 0.05, "e_place": 0.04, "success_rate": sum(solved) / 4, "n_tasks": 4,
+                      "successes": sum(solved), "episode_successes": solved,
+                      "mean_actions_successful": 5.0} for obj in ("rope", "ring")}
+
+    monkeypatch.setattr(reproduce_module, "evaluate_checkpoint", fake_evaluate)
+    best = InferenceOverrides(inference_masks="pick_only", place_source="chain", chain_links="on_object")
+    plain = InferenceOverrides(place_source="chain")
+    rows = (("graph_transporter", best), ("baseline", plain), ("graph_transporter", best))
+    preset = reproduce_module.PRESETS["demo"]
+    ours = reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results", progress=False,
+                                      inference_mask_rows=(), test_time_augmentation_rows=("dihedral",),
+                                      rows=rows)
+    graph_key = "graph_transporter_masks_pick_only_place_chain_links_on_object"
+    assert [c[0] for c in calls] == ["graph_transporter", "baseline", "graph_transporter_tta_dihedral",
+                                     "baseline_tta_dihedral", graph_key, "baseline_place_chain"]
+    assert calls[4] == (graph_key, "graph_transporter", best, f"{graph_key}.json")
+    assert calls[5][1:3] == ("baseline", plain)
+    assert sorted(name for name, _ in trained) == ["baseline", "graph_transporter"]
+    assert ours[graph_key]["rope"]["successes"] == 3
+    data = json.loads((tmp_path / "results" / "results.json").read_text())
+    assert data["baseline_place_chain"]["ring"]["success_rate"] == 0.75
+    md = (tmp_path / "results" / "results.md").read_text()
+    title = ("Graph-Transporter, acting with `inference_masks=pick_only`, `place_source=chain`, "
+             "`chain_links=on_object`")
+    order = [line.split(" | ")[0] for line in md.splitlines() if line.split(" | ")[1:2] == ["ours"]]
+    assert order[-2:] == [f"| {title}", "| Transporter without graph, acting with `place_source=chain`"]
+    assert f"| {title} | rope | n/a | 75 % | " in md
+    assert f"| {title} | rope | 2 | 0 | {mcnemar_exact_p(2, 0):.3f} |" in md
+    baseline_title = "Transporter without graph, acting with `place_source=chain`"
+    assert legends[-1] == {graph_key: title, "baseline_place_chain": baseline_title}
+
+
+def test_reproduce_refuses_a_row_it_cannot_run_before_training(monkeypatch, tmp_path):
+    from lerobot_graph_transporter.inference_overrides import InferenceOverrides
+
+    reproduce_module, trained = _stub_reproduce_stages(monkeypatch)
+    preset = reproduce_module.PRESETS["demo"]
+    for rows, message in (
+        ((("baseline", InferenceOverrides(inference_masks="pick_only")),), "needs use_graph=true"),
+        ((("ground_truth_keypoints", InferenceOverrides(place_source="chain")),), "not trained in this run"),
+        ((("baseline", InferenceOverrides()),), "gives no setting"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results",
+                                       progress=False, rows=rows)
+    assert trained == []
+
+
+def test_reproduce_cli_parses_rows_and_refuses_bad_ones(monkeypatch, tmp_path):
+    from lerobot_graph_transporter.cli import main as cli_main
+    from lerobot_graph_transporter.evaluation import reproduce as reproduce_module
+    from lerobot_graph_transporter.inference_overrides import InferenceOverrides
+
+    seen = []
+    monkeypatch.setattr(reproduce_module, "reproduce", lambda *a, **k: seen.append(k["rows"]))
+    dirs = ["--output-dir", str(tmp_path), "--results-dir", str(tmp_path)]
+    assert cli_main(["reproduce", *dirs]) == 0
+    assert cli_main(["reproduce", *dirs, "--rows", "graph_transporter:place_source=chain,pick_prior=chain",
+                     "baseline:--policy.chain_links=on_object"]) == 0
+    assert seen == [(), (("graph_transporter", InferenceOverrides(place_source="chain", pick_prior="chain")),
+                         ("baseline", InferenceOverrides(chain_links="on_object")))]
+    for bad in ("place_source=chain", "transformer:place_source=chain", "baseline:place_source=chian"):
+        with pytest.raises(SystemExit):
+            cli_main(["reproduce", *dirs, "--rows", bad])

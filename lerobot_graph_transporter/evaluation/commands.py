@@ -178,6 +178,7 @@ def _reproduce(args: argparse.Namespace, preset_name: str) -> int:
         models=models,
         inference_mask_rows=tuple(dict.fromkeys(args.inference_masks_rows)),
         test_time_augmentation_rows=tuple(dict.fromkeys(args.test_time_augmentation_rows)),
+        rows=tuple(args.rows),
     )
     print(f"results written to {results_dir / 'results.md'} and {results_dir / 'results.json'}")
     return 0
@@ -251,6 +252,35 @@ def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
         "its own row (no retraining; about 2.5x the evaluation time per row for dihedral): dihedral "
         "averages the maps over 8 turns and mirror images, rotations over 4 turns (default: no such row)",
     )
+    p.add_argument(
+        "--rows",
+        nargs="*",
+        default=[],
+        type=_override_row,
+        metavar="MODEL:SETTINGS",
+        help="also evaluate a trained model (graph_transporter, baseline, or ground_truth_keypoints with "
+        "--with-ground-truth-keypoints) acting with other inference settings, each its own row after "
+        "the others (no retraining; --test-time-augmentation-rows does not multiply these, give "
+        "test_time_augmentation=... in the row instead). SETTINGS: name=value pairs joined by commas, "
+        "the names of the --policy.* flags of `graph-transporter evaluate`, e.g. "
+        "graph_transporter:inference_masks=pick_only,place_source=chain,pick_prior=chain,chain_links=on_object",
+    )
+
+
+def _override_row(text: str) -> tuple:
+    """``MODEL:name=value,...`` -> (model, ``InferenceOverrides``), for ``--rows``."""
+    from lerobot_graph_transporter.evaluation.reproduce import MODEL_CONFIG
+    from lerobot_graph_transporter.inference_overrides import InferenceOverrides
+
+    model, sep, settings = text.partition(":")
+    if not sep or model not in MODEL_CONFIG:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not MODEL:SETTINGS with MODEL one of {', '.join(MODEL_CONFIG)}"
+        )
+    try:
+        return model, InferenceOverrides.parse(settings)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from err
 
 
 def _add_dataset_arguments(p: argparse.ArgumentParser) -> None:

@@ -44,10 +44,13 @@ def learning_curves(train_logs: dict[str, Path], out: Path) -> Path | None:
     return out
 
 
-def success_vs_actions(ours: dict, out: Path, max_actions: int = 20) -> Path | None:
+def success_vs_actions(
+    ours: dict, out: Path, max_actions: int = 20, titles: dict[str, str] | None = None
+) -> Path | None:
     """Share of tasks solved within k actions, for k = 1..20 (cumulative): one panel per object,
-    one colour per model, the legend below (row titles are long)."""
+    one colour per model, the legend below (row titles are long; ``titles`` adds to ``MODEL_TITLES``)."""
     plt = _plt()
+    titles = {**MODEL_TITLES, **(titles or {})}
     objects = [obj for obj in OBJECTS if any("episode_actions" in r.get(obj, {}) for r in ours.values())]
     if not objects:
         return None
@@ -65,7 +68,7 @@ def success_vs_actions(ours: dict, out: Path, max_actions: int = 20) -> Path | N
             actions = np.asarray(r["episode_actions"])
             ok = np.asarray(r["episode_successes"], dtype=bool)
             curve = [(ok & (actions <= k)).mean() for k in ks]
-            ax.plot(ks, curve, color=f"C{i % 10}", label=MODEL_TITLES.get(model, model))
+            ax.plot(ks, curve, color=f"C{i % 10}", label=titles.get(model, model))
         ax.set(xlabel="actions", title=f"{obj}: success within k actions", ylim=(0, 1))
     axes[0][0].set_ylabel("success rate")
     handles, labels = axes[0][0].get_legend_handles_labels()
@@ -142,13 +145,14 @@ def make_all(
     ours: dict,
     figure_dir: Path,
     device: str,
+    titles: dict[str, str] | None = None,
 ) -> list[Path]:
     figure_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     logs = {m: output_dir / "train" / f"{m}.log" for m in checkpoints}
     for path in (
         learning_curves(logs, figure_dir / "learning_curves.png"),
-        success_vs_actions(ours, figure_dir / "success_vs_actions.png"),
+        success_vs_actions(ours, figure_dir / "success_vs_actions.png", titles=titles),
     ):
         if path:
             paths.append(path)

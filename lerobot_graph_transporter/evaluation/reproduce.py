@@ -8,7 +8,8 @@ Steps (each skipped when its output exists, so an interrupted run resumes):
 3. imitation error of each on the test split and success on held-out tasks with
    ``lerobot-eval`` (``evaluation.checkpoint``); the trained Graph-Transporter once more for each
    ``inference_masks`` setting asked for (the same weights acting with fewer masks), and each of
-   those rows once more per ``test_time_augmentation`` setting asked for;
+   those rows once more per ``test_time_augmentation`` setting asked for; and each ``rows`` row,
+   a trained model acting with any ``InferenceOverrides`` (the chain place and pick rules, say);
 4. ``results.md`` / ``results.json`` and figures.
 """
 
@@ -30,6 +31,8 @@ from lerobot_graph_transporter.evaluation.results import (
     INFERENCE_MASK_ROWS,
     TEST_TIME_AUGMENTATION_ROWS,
     augmented_key,
+    override_key,
+    override_title,
     read_notes,
     results_markdown,
     write_results,
@@ -37,11 +40,33 @@ from lerobot_graph_transporter.evaluation.results import (
 from lerobot_graph_transporter.inference_overrides import InferenceOverrides
 from lerobot_graph_transporter.keypoint_pretraining import DetectorTraining, pretrain_detector
 
-MODEL_ARGS = {
-    "graph_transporter": ["--policy.use_graph=true"],
-    "baseline": ["--policy.use_graph=false"],
-    "ground_truth_keypoints": ["--policy.use_graph=true", "--policy.keypoint_source=ground_truth"],
+MODEL_CONFIG: dict[str, dict[str, bool | str]] = {
+    "graph_transporter": {"use_graph": True},
+    "baseline": {"use_graph": False},
+    "ground_truth_keypoints": {"use_graph": True, "keypoint_source": "ground_truth"},
 }
+"""What sets each trained model apart: ``GraphTransporterConfig`` fields (``MODEL_ARGS`` flags)."""
+MODEL_ARGS = {
+    model: [f"--policy.{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in fields.items()]
+    for model, fields in MODEL_CONFIG.items()
+}
+
+
+def check_rows(rows: tuple[tuple[str, InferenceOverrides], ...], models: tuple[str, ...]) -> None:
+    """Fail before anything is trained if a ``rows`` row names a model not trained, gives no
+    setting, or asks its model for something it cannot do (masks the baseline lacks)."""
+    from lerobot_graph_transporter.configuration_graph_transporter import GraphTransporterConfig
+
+    for model, overrides in rows:
+        if model not in models:
+            raise ValueError(f"row {model}:{overrides.describe()} re-evaluates {model}, which is not trained "
+                             f"in this run (trained: {', '.join(models)})")
+        if not overrides.given():
+            raise ValueError(f"row for {model} gives no setting: it would repeat the {model} row")
+        try:
+            overrides.apply(GraphTransporterConfig(**MODEL_CONFIG[model]))
+        except ValueError as err:
+            raise ValueError(f"row {model}:{overrides.describe()}: {err}") from err
 
 
 @dataclass(frozen=True)
@@ -124,6 +149,7 @@ def reproduce(
     progress: bool = True,
     inference_mask_rows: tuple[str, ...] = (),
     test_time_augmentation_rows: tuple[str, ...] = (),
+    rows: tuple[tuple[str, InferenceOverrides], ...] = (),
 ) -> dict:
     unknown = [s for s in inference_mask_rows if s not in INFERENCE_MASK_ROWS]
     if unknown:
@@ -136,6 +162,7 @@ def reproduce(
         )
     if inference_mask_rows and "graph_transporter" not in models:
         raise ValueError("inference_masks rows re-evaluate the trained Graph-Transporter: train it too")
+    check_rows(rows, models)
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     (output_dir / "preset.json").write_text(json.dumps({preset_name: asdict(preset)}, indent=2))
@@ -198,19 +225,26 @@ def reproduce(
     checkpoints.update(lerobot_runs.train_side_by_side(runs, jobs=preset.train_jobs))
     if pending:
         times.add(f"train {' + '.join(pending)}", time.perf_counter() - t0)
-    # (results key, checkpoint, inference_masks override, test_time_augmentation override): every
-    # trained model as trained, the Graph-Transporter once per extra mask setting, then each of
-    # those rows once per test-time augmentation, each kept under its own key and folders.
-    evaluations = [(m, checkpoints[m], None, None) for m in models]
+    # (results key, checkpoint, overrides): every trained model as trained, the Graph-Transporter
+    # once per extra mask setting, then each of those rows once per test-time augmentation, then
+    # the ``rows`` rows as given, each kept under its own key and folders.
+    evaluations = [(m, checkpoints[m], InferenceOverrides()) for m in models]
     graph = checkpoints.get("graph_transporter")
-    evaluations += [(INFERENCE_MASK_ROWS[s], graph, s, None) for s in inference_mask_rows]
     evaluations += [
-        (augmented_key(key, tta), checkpoint, masks, tta)
-        for key, checkpoint, masks, _ in list(evaluations)
+        (INFERENCE_MASK_ROWS[s], graph, InferenceOverrides(inference_masks=s)) for s in inference_mask_rows
+    ]
+    evaluations += [
+        (augmented_key(key, tta), checkpoint, replace(overrides, test_time_augmentation=tta))
+        for key, checkpoint, overrides in list(evaluations)
         for tta in test_time_augmentation_rows
     ]
-    for key, checkpoint, masks, tta in evaluations:
-        overrides = InferenceOverrides(inference_masks=masks, test_time_augmentation=tta)
+    row_titles = {}
+    for model, overrides in rows:
+        key = override_key(model, overrides)
+        if key not in row_titles:
+            row_titles[key] = override_title(model, overrides)
+            evaluations.append((key, checkpoints[model], overrides))
+    for key, checkpoint, overrides in evaluations:
         setting = f" with {overrides.describe()}" if overrides.given() else ""
         print(
             f"[3/4] {key}: imitation error on the test split, lerobot-eval on "
@@ -234,7 +268,9 @@ def reproduce(
 
     print("[4/4] results and figures", flush=True)
     figure_dir = results_dir / "figures"
-    figure_paths = figures.make_all(output_dir, root, repo_id, checkpoints, ours, figure_dir, device)
+    figure_paths = figures.make_all(
+        output_dir, root, repo_id, checkpoints, ours, figure_dir, device, titles=row_titles
+    )
     context = {
         "command": " ".join(["graph-transporter", *sys.argv[1:]])
         if sys.argv
@@ -247,6 +283,7 @@ def reproduce(
         "wall_time": times.summary(),
         "detector": ({"steps": preset.detector_steps, **detector_report["val"]} if detector_report else None),
         "figures": [str(p.relative_to(results_dir)) for p in figure_paths],
+        "row_titles": row_titles,
     }
     notes = read_notes(results_dir)  # hand-written analysis of the run, kept across regenerations
     if notes:

@@ -32,7 +32,8 @@ MODELS = tuple(
     for model in _BASE_MODELS
     for key in (model, *(augmented_key(model, s) for s in TEST_TIME_AUGMENTATION_ROWS))
 )
-"""Every results key in table order: each model, then its test-time-augmentation rows."""
+"""Every fixed results key in table order: each model, then its test-time-augmentation rows.
+Rows of ``reproduce --rows`` (``override_key``) follow them in the order asked for."""
 OBJECTS = ("rope", "ring")
 MODEL_TITLES = {
     "graph_transporter": "Graph-Transporter",
@@ -48,6 +49,26 @@ MODEL_TITLES.update(
         for setting, title in TEST_TIME_AUGMENTATION_ROWS.items()
     }
 )
+
+
+def override_key(model: str, overrides) -> str:
+    """Results key of trained ``model`` acting with ``InferenceOverrides`` ``overrides`` (a
+    ``reproduce --rows`` row): the model's key and the settings' file suffix."""
+    return f"{model}{overrides.suffix()}"
+
+
+def override_title(model: str, overrides) -> str:
+    """Table title of that row: the model's, and the settings it acts with."""
+    settings = ", ".join(f"`{name}={value}`" for name, value in overrides.given().items())
+    return f"{MODEL_TITLES[model]}, acting with {settings}"
+
+
+def row_order(keys) -> list[str]:
+    """``keys`` in table order: the fixed rows (``MODELS``), then the others as given."""
+    keys = list(keys)
+    return [k for k in MODELS if k in keys] + [k for k in keys if k not in MODELS]
+
+
 NOTES_FILE = "results_notes.md"
 """Optional file beside results.md whose text becomes its "Notes" section."""
 NOTES_HEADING, FIGURES_HEADING = "## Notes", "## Figures"
@@ -67,8 +88,10 @@ PAPER = {
     # bound that separates the keypoint detector's share of the error from the rest.
     "ground_truth_keypoints": {"rope": dict(_NO_PAPER), "ring": dict(_NO_PAPER)},
 }
-# Nor are the rows of its trained model acting with fewer masks or with test-time augmentation.
-PAPER.update({key: {"rope": dict(_NO_PAPER), "ring": dict(_NO_PAPER)} for key in MODELS if key not in PAPER})
+# Nor are the rows of its trained model acting with fewer masks, test-time augmentation or any
+# other inference setting.
+_NO_ROW = {"rope": dict(_NO_PAPER), "ring": dict(_NO_PAPER)}
+PAPER.update({key: _NO_ROW for key in MODELS if key not in PAPER})
 
 
 def results_json(ours: dict) -> dict:
@@ -123,17 +146,16 @@ def results_markdown(ours: dict, context: dict) -> str:
         "| model | source | rope e_pick | rope e_place | ring e_pick | ring e_place |",
         "|---|---|---|---|---|---|",
     ]
-    for model in MODELS:
-        if model not in res:
-            continue
-        p = PAPER[model]
+    titles = {**MODEL_TITLES, **context.get("row_titles", {})}
+    for model in row_order(res):
+        p, title = PAPER.get(model, _NO_ROW), titles.get(model, model)
         lines.append(
-            f"| {MODEL_TITLES[model]} | paper | {_fmt(p['rope']['e_pick'])} | {_fmt(p['rope']['e_place'])} | "
+            f"| {title} | paper | {_fmt(p['rope']['e_pick'])} | {_fmt(p['rope']['e_place'])} | "
             f"{_fmt(p['ring']['e_pick'])} | {_fmt(p['ring']['e_place'])} |"
         )
         o = res[model]
         lines.append(
-            f"| {MODEL_TITLES[model]} | ours | {_fmt(o.get('rope', {}).get('e_pick'))} | "
+            f"| {title} | ours | {_fmt(o.get('rope', {}).get('e_pick'))} | "
             f"{_fmt(o.get('rope', {}).get('e_place'))} | {_fmt(o.get('ring', {}).get('e_pick'))} | "
             f"{_fmt(o.get('ring', {}).get('e_place'))} |"
         )
@@ -144,22 +166,20 @@ def results_markdown(ours: dict, context: dict) -> str:
         "| model | object | paper | ours | 95 % CI | tasks | mean actions (successful) |",
         "|---|---|---|---|---|---|---|",
     ]
-    for model in MODELS:
+    for model in row_order(res):
         for obj in OBJECTS:
-            o = res.get(model, {}).get(obj)
+            o = res[model].get(obj)
             if not o or o.get("success_rate") is None:
                 continue
             lo, hi = o["success_ci95"]
             mean_actions = o.get("mean_actions_successful")
+            paper = _fmt(PAPER.get(model, _NO_ROW)[obj]["success_rate"], True)
             lines.append(
-                f"| {MODEL_TITLES[model]} | {obj} | {_fmt(PAPER[model][obj]['success_rate'], True)} | "
-                f"{_fmt(o['success_rate'], True)} | {100 * lo:.0f}-{100 * hi:.0f} % | {o['n_tasks']} | "
-                f"{mean_actions:.1f} |"
-                if mean_actions is not None
-                else f"| {MODEL_TITLES[model]} | {obj} | {_fmt(PAPER[model][obj]['success_rate'], True)} | "
-                f"{_fmt(o['success_rate'], True)} | {100 * lo:.0f}-{100 * hi:.0f} % | {o['n_tasks']} | n/a |"
+                f"| {titles.get(model, model)} | {obj} | {paper} | {_fmt(o['success_rate'], True)} | "
+                f"{100 * lo:.0f}-{100 * hi:.0f} % | {o['n_tasks']} | "
+                + (f"{mean_actions:.1f} |" if mean_actions is not None else "n/a |")
             )
-    lines += _paired_lines(ours)
+    lines += _paired_lines(ours, titles)
     notes = context.get("notes")
     if notes:
         lines += ["", NOTES_HEADING, "", notes]
@@ -169,11 +189,11 @@ def results_markdown(ours: dict, context: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _paired_lines(ours: dict, reference: str = "graph_transporter") -> list[str]:
+def _paired_lines(ours: dict, titles: dict[str, str], reference: str = "graph_transporter") -> list[str]:
     """Each other model against Graph-Transporter on the same held-out tasks, task by task."""
     rows = []
-    for model in MODELS:
-        if model == reference or model not in ours:
+    for model in row_order(ours):
+        if model == reference:
             continue
         for obj in OBJECTS:
             a = ours[model].get(obj, {}).get("episode_successes")
@@ -182,19 +202,19 @@ def _paired_lines(ours: dict, reference: str = "graph_transporter") -> list[str]
                 continue
             pair = paired_success(a, b)
             rows.append(
-                f"| {MODEL_TITLES[model]} | {obj} | {pair['only_a']} | {pair['only_b']} | "
+                f"| {titles.get(model, model)} | {obj} | {pair['only_a']} | {pair['only_b']} | "
                 f"{pair['p_value']:.3f} |"
             )
     if not rows:
         return []
     return [
         "",
-        f"## Paired against {MODEL_TITLES[reference]} (the same held-out tasks)",
+        f"## Paired against {titles[reference]} (the same held-out tasks)",
         "",
         "Tasks solved by only one of the two, and the two-sided exact McNemar p-value of that split "
         "(small: unlikely to be chance).",
         "",
-        f"| model | object | solved only by it | solved only by {MODEL_TITLES[reference]} | p |",
+        f"| model | object | solved only by it | solved only by {titles[reference]} | p |",
         "|---|---|---|---|---|",
         *rows,
     ]
