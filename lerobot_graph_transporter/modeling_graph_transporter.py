@@ -465,8 +465,8 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         height, width = current.shape[-2:]
         out = place_rc.clone()
         for i, transfer in enumerate(transfers):
-            if transfer is not None:  # chain_place's computation, on the shared transfer
-                rc = transfer(np.asarray(pick_rc[i].cpu().numpy(), dtype=np.float64) + 0.5)
+            if transfer is not None:
+                rc = transfer.place(pick_rc[i].cpu().numpy())
                 out[i, 0] = int(np.clip(np.floor(rc[0]), 0, height - 1))
                 out[i, 1] = int(np.clip(np.floor(rc[1]), 0, width - 1))
         return out

@@ -205,6 +205,10 @@ class ChainTransfer:
     def __call__(self, point: np.ndarray) -> np.ndarray:
         return _point_at(self.goal, self.closed, self.fraction(point) + self.shift)
 
+    def place(self, pick_rc: np.ndarray) -> np.ndarray:
+        """Place pixel (float row, col) of a pick pixel (integer row, col): its centre carried along."""
+        return self(np.asarray(pick_rc, dtype=np.float64) + 0.5)
+
     def targets(self, points: np.ndarray) -> np.ndarray:
         """``__call__`` for each of ``(N, 2)`` points at once."""
         points = np.asarray(points, dtype=np.float64)
@@ -294,9 +298,7 @@ def chain_place(
     current to the goal image (``image_transfer``), or None when either image shows fewer than 3
     object pixels."""
     transfer = image_transfer(current, goal, closed, count, links=links)
-    if transfer is None:
-        return None
-    return transfer(np.asarray(pick_rc, dtype=np.float64) + 0.5)
+    return None if transfer is None else transfer.place(pick_rc)
 
 
 def chain_action(
