@@ -512,6 +512,7 @@ def test_reproduce_rows_re_evaluate_a_trained_model_with_any_inference_settings(
 
     def fake_evaluate(checkpoint, root, repo_id, imitation_cache, eval_dir, overrides, **kw):
         calls.append((eval_dir.name, checkpoint.parent.name, overrides, imitation_cache.name))
+        kw["spent"]("lerobot-eval", 1.5)
         solved = [overrides.place_source == "chain"] * 2 + [False, True]
         return {obj: {"e_pick": 0.05, "e_place": 0.04, "success_rate": sum(solved) / 4, "n_tasks": 4,
                       "successes": sum(solved), "episode_successes": solved,
@@ -532,6 +533,13 @@ def test_reproduce_rows_re_evaluate_a_trained_model_with_any_inference_settings(
     assert calls[5][1:3] == ("baseline", plain)
     assert sorted(name for name, _ in trained) == ["baseline", "graph_transporter"]
     assert ours[graph_key]["rope"]["successes"] == 3
+    # each kind of row's time is kept apart (two evaluations of each kind here)
+    timings = json.loads((tmp_path / "out" / "timings.json").read_text())
+    assert {k: v for k, v in timings.items() if k.startswith("lerobot-eval")} == {
+        "lerobot-eval": 3.0,
+        "lerobot-eval, test-time augmentation rows": 3.0,
+        "lerobot-eval, --rows rows": 3.0,
+    }
     data = json.loads((tmp_path / "results" / "results.json").read_text())
     assert data["baseline_place_chain"]["ring"]["success_rate"] == 0.75
     md = (tmp_path / "results" / "results.md").read_text()

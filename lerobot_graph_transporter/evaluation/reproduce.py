@@ -225,17 +225,20 @@ def reproduce(
     checkpoints.update(lerobot_runs.train_side_by_side(runs, jobs=preset.train_jobs))
     if pending:
         times.add(f"train {' + '.join(pending)}", time.perf_counter() - t0)
-    # (results key, checkpoint, overrides): every trained model as trained, the Graph-Transporter
-    # once per extra mask setting, then each of those rows once per test-time augmentation, then
-    # the ``rows`` rows as given, each kept under its own key and folders.
-    evaluations = [(m, checkpoints[m], InferenceOverrides()) for m in models]
+    # (results key, checkpoint, overrides, stage label): every trained model as trained, the
+    # Graph-Transporter once per extra mask setting, then each of those rows once per test-time
+    # augmentation, then the ``rows`` rows as given, each kept under its own key and folders; the
+    # label keeps the added rows' time apart from the paper's rows' in timings.json.
+    evaluations = [(m, checkpoints[m], InferenceOverrides(), "") for m in models]
     graph = checkpoints.get("graph_transporter")
     evaluations += [
-        (INFERENCE_MASK_ROWS[s], graph, InferenceOverrides(inference_masks=s)) for s in inference_mask_rows
+        (INFERENCE_MASK_ROWS[s], graph, InferenceOverrides(inference_masks=s), "")
+        for s in inference_mask_rows
     ]
     evaluations += [
-        (augmented_key(key, tta), checkpoint, replace(overrides, test_time_augmentation=tta))
-        for key, checkpoint, overrides in list(evaluations)
+        (augmented_key(key, tta), checkpoint, replace(overrides, test_time_augmentation=tta),
+         ", test-time augmentation rows")
+        for key, checkpoint, overrides, _ in list(evaluations)
         for tta in test_time_augmentation_rows
     ]
     row_titles = {}
@@ -243,8 +246,8 @@ def reproduce(
         key = override_key(model, overrides)
         if key not in row_titles:
             row_titles[key] = override_title(model, overrides)
-            evaluations.append((key, checkpoints[model], overrides))
-    for key, checkpoint, overrides in evaluations:
+            evaluations.append((key, checkpoints[model], overrides, ", --rows rows"))
+    for key, checkpoint, overrides, stage in evaluations:
         setting = f" with {overrides.describe()}" if overrides.given() else ""
         print(
             f"[3/4] {key}: imitation error on the test split, lerobot-eval on "
@@ -262,7 +265,7 @@ def reproduce(
             eval_batch_size=preset.eval_batch_size,
             device=device,
             progress=progress,
-            spent=times.add,
+            spent=lambda part, seconds, stage=stage: times.add(part + stage, seconds),
             overrides=overrides,
         )
 
