@@ -244,11 +244,11 @@ def _dilated(mask: np.ndarray) -> np.ndarray:
     return out
 
 
-def object_points(image: np.ndarray, count: int) -> np.ndarray:
+def object_points(image: np.ndarray, count: int, mask: np.ndarray | None = None) -> np.ndarray:
     """``count`` pixel centres ``(row, col)`` spread over the object's pixels of a ``(H, W, 3)``
     RGB image in [0, 1] by farthest-point sampling (from the top-most pixel, so deterministic);
-    fewer if the object has fewer pixels."""
-    pixels = object_pixels(image) + 0.5
+    fewer if the object has fewer pixels. ``mask``: the image's ``object_mask``, if already made."""
+    pixels = np.argwhere(object_mask(image) if mask is None else mask) + 0.5
     if len(pixels) <= count:
         return pixels
     chosen = [int(np.argmin(pixels[:, 0]))]
@@ -277,12 +277,12 @@ def image_transfer(
     either image shows fewer than 3 object pixels."""
     if links not in CHAIN_LINKS:
         raise ValueError(f"links must be one of {CHAIN_LINKS}, got {links!r}")
-    points_current, points_goal = object_points(current, count), object_points(goal, count)
+    mask_current, mask_goal = object_mask(current), object_mask(goal)
+    points_current = object_points(current, count, mask_current)
+    points_goal = object_points(goal, count, mask_goal)
     if len(points_current) < 3 or len(points_goal) < 3:
         return None
-    masks = None
-    if links == "on_object":
-        masks = (_dilated(object_mask(current)), _dilated(object_mask(goal)))
+    masks = (_dilated(mask_current), _dilated(mask_goal)) if links == "on_object" else None
     return ChainTransfer(points_current, points_goal, closed, smooth=True, starts=starts, masks=masks)
 
 
