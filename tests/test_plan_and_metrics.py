@@ -487,6 +487,21 @@ def test_side_by_side_gives_runs_already_done_no_share_of_the_cores(monkeypatch,
     assert {k["threads"] for _, k in calls} == {max(1, (os.cpu_count() or 1) // 2)}
 
 
+def test_success_vs_actions_legend_shows_titles_without_markdown(tmp_path, monkeypatch):
+    from matplotlib.figure import Figure
+
+    from lerobot_graph_transporter.evaluation.figures import success_vs_actions
+
+    shown = []
+    original = Figure.legend
+    monkeypatch.setattr(Figure, "legend", lambda self, h, labels, **k: shown.append(labels) or original(
+        self, h, labels, **k))
+    row = {"episode_actions": [3, 20], "episode_successes": [True, False]}
+    success_vs_actions({"graph_transporter": {"rope": row}, "x": {"rope": row}}, tmp_path / "s.png",
+                       titles={"x": "Graph-Transporter, acting with `place_source=chain`"})
+    assert shown == [["Graph-Transporter", "Graph-Transporter, acting with place_source=chain"]]
+
+
 def test_success_vs_actions_draws_one_panel_per_object_and_skips_rows_without_episodes(tmp_path):
     from lerobot_graph_transporter.evaluation.figures import success_vs_actions
 

@@ -68,7 +68,8 @@ def success_vs_actions(
             actions = np.asarray(r["episode_actions"])
             ok = np.asarray(r["episode_successes"], dtype=bool)
             curve = [(ok & (actions <= k)).mean() for k in ks]
-            ax.plot(ks, curve, color=f"C{i % 10}", label=titles.get(model, model))
+            # Titles are markdown (results.md); the legend is plain text, so no backticks.
+            ax.plot(ks, curve, color=f"C{i % 10}", label=titles.get(model, model).replace("`", ""))
         ax.set(xlabel="actions", title=f"{obj}: success within k actions", ylim=(0, 1))
     axes[0][0].set_ylabel("success rate")
     handles, labels = axes[0][0].get_legend_handles_labels()
