@@ -23,6 +23,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 from gym_deformable import MAX_EPISODE_STEPS, camera
+from gym_deformable.fingerprint import simulation_fingerprint
 from tqdm.auto import tqdm
 
 from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED
@@ -67,6 +68,7 @@ def summary(results: dict[str, list[dict]], seed: int, links: str = "straight") 
             "episode_successes": [e["success"] for e in episodes],
             "episode_actions": [float(e["actions"]) for e in episodes],
             "episode_shapes": [e["shape"] for e in episodes],
+            "simulation_fingerprint": simulation_fingerprint(),
         }
     return out
 

@@ -215,10 +215,26 @@ def test_evaluate_command_measures_both_objects_and_resumes(trained, tiny_datase
     capsys.readouterr()
     evaluated = tmp_path / "evaluate"
     assert cli_main(["compare", f"a={evaluated / 'summary.json'}", f"b={evaluated / 'eval'}"]) == 0
-    table = capsys.readouterr().out
+    captured = capsys.readouterr()
+    table = captured.out
     for obj in ("rope", "ring"):
         n = summary[obj]["successes"]
         assert f"| {obj} | b | {n} / 1 | 0 | 0 | 1.000 |" in table
+    # each object's episodes carry the digest of the simulation that ran them, beside them too;
+    # a run from another simulation build is compared with a warning
+    from gym_deformable.fingerprint import simulation_fingerprint
+
+    for obj in ("rope", "ring"):
+        assert summary[obj]["simulation_fingerprint"] == simulation_fingerprint()
+        beside = evaluated / "eval" / obj / "simulation_fingerprint.txt"
+        assert beside.read_text().strip() == simulation_fingerprint()
+    assert "another simulation build" not in captured.err
+    rebuilt = json.loads(json.dumps(summary))
+    rebuilt["ring"]["simulation_fingerprint"] = "0" * 16
+    (tmp_path / "rebuilt.json").write_text(json.dumps(rebuilt))
+    assert cli_main(["compare", f"a={evaluated / 'eval'}", f"b={tmp_path / 'rebuilt.json'}"]) == 0
+    err = capsys.readouterr().err
+    assert "warning: b on ring ran on another simulation build than a" in err and "b on rope" not in err
     # a run on other tasks, or one that is not an evaluation, is refused
     other = dict(summary, seed=7)
     (tmp_path / "other.json").write_text(json.dumps(other))

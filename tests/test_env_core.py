@@ -213,6 +213,20 @@ def test_chain_physics_is_per_object(rope_env: DeformableEnv, ring_env: Deformab
             ChainPhysics(**kwargs)
 
 
+def test_simulation_fingerprint_is_stable_and_changes_with_the_physics(monkeypatch) -> None:
+    import dataclasses
+
+    from gym_deformable import fingerprint
+    from gym_deformable.objects import PHYSICS
+
+    first = fingerprint._digest()
+    assert len(first) == 16 and int(first, 16) >= 0
+    assert fingerprint._digest() == first == fingerprint.simulation_fingerprint()
+    # a last-digit change of the physics is another simulation
+    monkeypatch.setitem(PHYSICS, "rope", dataclasses.replace(PHYSICS["rope"], lift_height=0.0201))
+    assert fingerprint._digest() != first
+
+
 def test_carry_lifts_the_cup_by_the_objects_lift_height(rope_env: DeformableEnv) -> None:
     import pybullet as p
 

@@ -97,6 +97,8 @@ def test_the_chain_controller_solves_a_line_to_v_task_and_the_script_reports_it(
     import importlib.util
     from pathlib import Path
 
+    from gym_deformable.fingerprint import simulation_fingerprint
+
     path = Path(__file__).resolve().parents[1] / "scripts" / "benchmark_chain_controller.py"
     spec = importlib.util.spec_from_file_location("benchmark_chain_controller", path)
     script = importlib.util.module_from_spec(spec)
@@ -128,6 +130,7 @@ def test_the_chain_controller_solves_a_line_to_v_task_and_the_script_reports_it(
         assert run["n_tasks"] == 2 and len(run["episode_successes"]) == 2
         assert f"{obj}: {sum(run['episode_successes'])} / 2 solved" in printed
         assert all(0 <= a <= 20 for a in run["episode_actions"])
+        assert run["simulation_fingerprint"] == simulation_fingerprint()
     env = gym.make("gym_deformable/RopeRing-v0", disable_env_checker=True)
     env.reset(seed=8)
     assert payload["ring"]["episode_shapes"][1] == env.unwrapped.task_plan.shape

@@ -14,6 +14,8 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from gym_deformable.fingerprint import simulation_fingerprint
+
 from lerobot_graph_transporter.evaluation import lerobot_runs
 from lerobot_graph_transporter.evaluation.imitation import evaluate_imitation
 from lerobot_graph_transporter.inference_overrides import InferenceOverrides
@@ -21,6 +23,8 @@ from lerobot_graph_transporter.inference_overrides import InferenceOverrides
 ENV_TASKS = {"rope": "Rope-v0", "ring": "RopeRing-v0"}
 EVAL_SEED = 100_000
 """First seed of the held-out tasks: far from the dataset's seeds, the same for every model."""
+FINGERPRINT_FILE = "simulation_fingerprint.txt"
+"""Beside each object's lerobot-eval output: ``gym_deformable.fingerprint`` of the install that ran it."""
 
 
 @contextmanager
@@ -111,5 +115,11 @@ def evaluate_checkpoint(
             )
         if not done and spent:
             spent("lerobot-eval", time.perf_counter() - t0)
+        # Which simulation made these episodes: this install's when they were run now; reused ones
+        # keep the digest written beside them (none for folders older than the digest).
+        fingerprint = out / FINGERPRINT_FILE
+        if not done:
+            fingerprint.write_text(simulation_fingerprint() + "\n")
+        summary["simulation_fingerprint"] = fingerprint.read_text().strip() if fingerprint.exists() else None
         measured.setdefault(obj, {}).update(summary)
     return measured

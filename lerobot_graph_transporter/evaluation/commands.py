@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from dataclasses import asdict
 from pathlib import Path
 
@@ -90,6 +91,7 @@ def load_run(label: str, path: Path) -> dict:
     """Per-object successes of one evaluated checkpoint: an ``evaluate`` summary.json, or a folder
     holding lerobot-eval's ``rope/`` and ``ring/`` outputs (``evaluate``'s or ``reproduce``'s
     ``eval/<model>``)."""
+    from lerobot_graph_transporter.evaluation.checkpoint import FINGERPRINT_FILE
     from lerobot_graph_transporter.evaluation.lerobot_runs import summarize_eval
     from lerobot_graph_transporter.evaluation.results import OBJECTS
 
@@ -98,7 +100,12 @@ def load_run(label: str, path: Path) -> dict:
         missing = [str(p) for p in infos.values() if not p.is_file()]
         if missing:
             raise ValueError(f"{label}: {path} is not a lerobot-eval folder (missing {', '.join(missing)})")
-        return {obj: summarize_eval(json.loads(p.read_text())) for obj, p in infos.items()}
+        runs = {obj: summarize_eval(json.loads(p.read_text())) for obj, p in infos.items()}
+        for obj, info in infos.items():
+            fingerprint = info.parent / FINGERPRINT_FILE
+            if fingerprint.is_file():
+                runs[obj]["simulation_fingerprint"] = fingerprint.read_text().strip()
+        return runs
     if not path.is_file():
         raise ValueError(f"{label}: no such file or folder {path}")
     summary = json.loads(path.read_text())
@@ -135,6 +142,21 @@ def _cmd_compare(args: argparse.Namespace) -> int:
                 raise ValueError(
                     f"{label} and {ref_label} ran on different tasks ({key} {other[key]} vs {ref[key]})"
                 )
+    # Episodes made by different simulations (another pybullet or numpy build) are not the same
+    # episodes, so task-by-task pairs mean less; said, not refused, as the tasks' seeds are the same.
+    different = [
+        f"{label} on {obj}" for label, other in others for obj in OBJECTS
+        if None not in (ref[obj].get("simulation_fingerprint"), other[obj].get("simulation_fingerprint"))
+        and ref[obj]["simulation_fingerprint"] != other[obj]["simulation_fingerprint"]
+    ]
+    if different:
+        print(
+            f"warning: {', '.join(different)} ran on another simulation build than {ref_label} "
+            "(simulation_fingerprint differs): the same seeds gave different episodes, so the pairs "
+            "below compare two draws per task, not one episode "
+            "(docs/design.md, 'Reproducible across installs')",
+            file=sys.stderr,
+        )
     lines = [
         f"Paired against {ref_label} (same held-out tasks; p: two-sided exact McNemar test)",
         "",
