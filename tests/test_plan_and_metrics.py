@@ -600,3 +600,13 @@ def test_reproduce_cli_parses_rows_and_refuses_bad_ones(monkeypatch, tmp_path):
     for bad in ("place_source=chain", "transformer:place_source=chain", "baseline:place_source=chian"):
         with pytest.raises(SystemExit):
             cli_main(["reproduce", *dirs, "--rows", bad])
+
+
+def test_the_machine_line_of_results_names_the_simulation_build():
+    from gym_deformable.fingerprint import simulation_fingerprint
+
+    from lerobot_graph_transporter.evaluation.reproduce import _machine
+
+    line = _machine()
+    assert "cores" in line and "pybullet " in line and "numpy " in line
+    assert line.endswith(f"simulation fingerprint {simulation_fingerprint()}")

@@ -112,13 +112,20 @@ def _git_commit() -> str:
 
 
 def _machine() -> str:
+    """The machine and the simulation build: per-task episodes differ between builds."""
     import os
+    from importlib.metadata import version
 
+    import numpy as np
     import torch
+    from gym_deformable.fingerprint import simulation_fingerprint
 
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
     cpu = platform.processor() or platform.machine()
-    return f"{cpu}, {os.cpu_count()} cores, {gpu}, torch {torch.__version__}"
+    return (
+        f"{cpu}, {os.cpu_count()} cores, {gpu}, torch {torch.__version__}, pybullet {version('pybullet')}, "
+        f"numpy {np.__version__}, simulation fingerprint {simulation_fingerprint()}"
+    )
 
 
 class StageTimes:
