@@ -114,7 +114,9 @@ def test_replay_reproduces_recorded_images(tiny_dataset):
     env.close()
 
 
-def test_interrupted_run_resumes_to_the_same_dataset(tmp_path, monkeypatch, tiny_dataset, tiny_plan):
+def test_interrupted_run_resumes_to_the_same_dataset(tmp_path, monkeypatch, capsys, tiny_dataset, tiny_plan):
+    from gym_deformable.fingerprint import simulation_fingerprint
+
     root = tmp_path / "resumed"
     real = generate_mod.run_task
     calls = {"n": 0}
@@ -130,9 +132,18 @@ def test_interrupted_run_resumes_to_the_same_dataset(tmp_path, monkeypatch, tiny
         generate(root, TINY_REPO_ID, tiny_plan, workers=1, progress=False)
     assert not (root / SIDECAR).exists()
     assert len(list(staging_dir(root).glob("task_*.npz"))) == 3
+    # the first three tasks as if simulated by another build: the resumed run says so and the
+    # dataset lists both builds
+    builds = staging_dir(root) / generate_mod.FINGERPRINTS_FILE
+    assert builds.read_text().split() == [simulation_fingerprint()]
+    builds.write_text("0" * 16 + "\n")
+    capsys.readouterr()
     monkeypatch.setattr(generate_mod, "run_task", real)
     report = generate(root, TINY_REPO_ID, tiny_plan, workers=1, progress=False)
     assert report.kept == 6
+    assert "the 3 tasks already in" in capsys.readouterr().err
+    assert load_sidecar(root)["simulation_fingerprints"] == ["0" * 16, simulation_fingerprint()]
+    assert load_sidecar(tiny_dataset)["simulation_fingerprints"] == [simulation_fingerprint()]
     # same plan, same seed: same episodes as the uninterrupted 2-worker run, no duplicates
     a, b = load_sidecar(root)["episodes"], load_sidecar(tiny_dataset)["episodes"]
     assert [(e["task_index"], e["seed"], e["n_actions"]) for e in a] == [
@@ -247,6 +258,14 @@ def test_shards_merge_with_lerobots_aggregation(tmp_path, tiny_plan, tiny_datase
     for i in range(len(ds)):
         assert torch.equal(ds[i]["action"], whole[i]["action"])
     assert episodes_of(merged, "train") == episodes_of(tiny_dataset, "train")
+    # shards of two builds: the merged dataset lists both, once each
+    sidecar_b = json.loads((b / SIDECAR).read_text())
+    sidecar_b["simulation_fingerprints"] = ["f" * 16, *sidecar_b["simulation_fingerprints"]]
+    (b / SIDECAR).write_text(json.dumps(sidecar_b))
+    two = tmp_path / "merged_two_builds"
+    assert cli_main(["merge", str(a), str(b), "--root", str(two), "--repo-id", "test/two"]) == 0
+    assert load_sidecar(two)["simulation_fingerprints"] == [
+        *load_sidecar(a)["simulation_fingerprints"], "f" * 16]
     from lerobot_graph_transporter.demonstrations.generate import merge
 
     overlapping = tmp_path / "shard_overlap"

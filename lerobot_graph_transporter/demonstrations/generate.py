@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import shutil
+import sys
 import time
 from collections import Counter
 from collections.abc import Iterable, Iterator
@@ -21,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from gym_deformable.fingerprint import simulation_fingerprint
 
 from lerobot_graph_transporter.demonstrations.dagger import Behaviour, actor_for
 from lerobot_graph_transporter.demonstrations.episodes import (
@@ -41,6 +43,8 @@ from lerobot_graph_transporter.demonstrations.plan import (
 )
 
 SIDECAR = "meta/graph_transporter.json"
+FINGERPRINTS_FILE = "simulation_fingerprints.txt"
+"""In the staging folder: ``gym_deformable.fingerprint`` of every build that ran tasks there."""
 # Our datasets hold image features, never videos; naming the decoder spares LeRobot a probe of
 # torchcodec (which fails loudly on machines without FFmpeg libraries).
 VIDEO_BACKEND = "pyav"
@@ -224,6 +228,7 @@ def generate(
     staging.mkdir(parents=True, exist_ok=True)
     plan.save(staging / "plan.json")
     done = finished_indices(staging)
+    _note_simulation_build(staging, len(done))
     todo = [tasks[i] for i in selected if i not in done]
     start = time.perf_counter()
     actions = 0
@@ -254,6 +259,29 @@ def generate(
     report.seconds = time.perf_counter() - start
     write_sequence_length_figure(root, report.lengths, rollouts=plan.behaviour_policy is not None)
     return report
+
+
+def _simulation_builds(staging: Path) -> list[str]:
+    path = staging / FINGERPRINTS_FILE
+    return path.read_text().split() if path.exists() else []
+
+
+def _note_simulation_build(staging: Path, n_done: int) -> None:
+    """Record which simulation build runs tasks here, and say so when a resumed run's build is not
+    the one that ran the tasks before it: the dataset then mixes two builds' episodes (each still a
+    valid demonstration, but not the episodes one build would give; docs/design.md)."""
+    here = simulation_fingerprint()
+    builds = _simulation_builds(staging)
+    if here in builds:
+        return
+    if builds and n_done:
+        print(
+            f"warning: the {n_done} tasks already in {staging} were simulated by another build "
+            f"(simulation fingerprint {', '.join(builds)}; this one {here}): the dataset will mix "
+            "two builds' episodes, listed in its meta/graph_transporter.json",
+            file=sys.stderr,
+        )
+    (staging / FINGERPRINTS_FILE).write_text("\n".join([*builds, here]) + "\n")
 
 
 def _fill_report(report: GenerationReport, sidecar: dict) -> None:
@@ -343,6 +371,7 @@ def _assemble(
         "skipped": skipped,
         "dropped": dropped,
         "lost_slots": lost,
+        "simulation_fingerprints": _simulation_builds(staging),
         "episodes": episodes,
     }
     (partial / SIDECAR).write_text(json.dumps(sidecar, indent=1))
@@ -477,6 +506,8 @@ def merge(shards: list[Path], root: Path, repo_id: str) -> GenerationReport:
         "skipped": sum(s["skipped"] for s in sidecars),
         "dropped": sum(s["dropped"] for s in sidecars),
         "lost_slots": sum(s.get("lost_slots", 0) for s in sidecars),
+        "simulation_fingerprints": list(dict.fromkeys(
+            f for c in sidecars for f in c.get("simulation_fingerprints", []))),
         "episodes": episodes,
     }
     (root / SIDECAR).write_text(json.dumps(merged, indent=1))
