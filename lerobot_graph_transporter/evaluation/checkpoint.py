@@ -27,6 +27,12 @@ FINGERPRINT_FILE = "simulation_fingerprint.txt"
 """Beside each object's lerobot-eval output: ``gym_deformable.fingerprint`` of the install that ran it."""
 
 
+def recorded_fingerprint(eval_output: Path) -> str | None:
+    """The simulation fingerprint kept beside one object's lerobot-eval output, None if there is none."""
+    path = Path(eval_output) / FINGERPRINT_FILE
+    return path.read_text().strip() if path.is_file() else None
+
+
 @contextmanager
 def _torch_threads(threads: int | None) -> Iterator[None]:
     if threads is None:
@@ -117,9 +123,8 @@ def evaluate_checkpoint(
             spent("lerobot-eval", time.perf_counter() - t0)
         # Which simulation made these episodes: this install's when they were run now; reused ones
         # keep the digest written beside them (none for folders older than the digest).
-        fingerprint = out / FINGERPRINT_FILE
         if not done:
-            fingerprint.write_text(simulation_fingerprint() + "\n")
-        summary["simulation_fingerprint"] = fingerprint.read_text().strip() if fingerprint.exists() else None
+            (out / FINGERPRINT_FILE).write_text(simulation_fingerprint() + "\n")
+        summary["simulation_fingerprint"] = recorded_fingerprint(out)
         measured.setdefault(obj, {}).update(summary)
     return measured

@@ -91,7 +91,7 @@ def load_run(label: str, path: Path) -> dict:
     """Per-object successes of one evaluated checkpoint: an ``evaluate`` summary.json, or a folder
     holding lerobot-eval's ``rope/`` and ``ring/`` outputs (``evaluate``'s or ``reproduce``'s
     ``eval/<model>``)."""
-    from lerobot_graph_transporter.evaluation.checkpoint import FINGERPRINT_FILE
+    from lerobot_graph_transporter.evaluation.checkpoint import recorded_fingerprint
     from lerobot_graph_transporter.evaluation.lerobot_runs import summarize_eval
     from lerobot_graph_transporter.evaluation.results import OBJECTS
 
@@ -102,9 +102,8 @@ def load_run(label: str, path: Path) -> dict:
             raise ValueError(f"{label}: {path} is not a lerobot-eval folder (missing {', '.join(missing)})")
         runs = {obj: summarize_eval(json.loads(p.read_text())) for obj, p in infos.items()}
         for obj, info in infos.items():
-            fingerprint = info.parent / FINGERPRINT_FILE
-            if fingerprint.is_file():
-                runs[obj]["simulation_fingerprint"] = fingerprint.read_text().strip()
+            if (fingerprint := recorded_fingerprint(info.parent)) is not None:
+                runs[obj]["simulation_fingerprint"] = fingerprint
         return runs
     if not path.is_file():
         raise ValueError(f"{label}: no such file or folder {path}")
