@@ -403,6 +403,82 @@ def test_reproduce_adds_a_test_time_augmentation_row_for_every_row(monkeypatch, 
                                    progress=False, test_time_augmentation_rows=("none",))
 
 
+def test_train_options_are_typed_config_fields_checked_for_every_model():
+    from lerobot_graph_transporter.evaluation.reproduce import parse_train_options, train_option_args
+
+    options = parse_train_options("se2_augmentation=TRUE, --policy.augmentation_shift_px=4")
+    assert options == {"se2_augmentation": True, "augmentation_shift_px": 4}
+    assert train_option_args(options) == ["--policy.se2_augmentation=true",
+                                          "--policy.augmentation_shift_px=4"]
+    for text, message in [
+        ("use_graph=false", "set by reproduce itself"),  # what tells the two models apart
+        ("train_detector=true", "set by reproduce itself"),
+        ("device=cuda", "unknown training option 'device'"),  # lerobot's field, not the model's
+        ("se2_augmentation=yes", "expected true or false"),
+        ("augmentation_shift_px=four", "augmentation_shift_px"),
+        ("augmentation_shift_px=-3", "must be an integer >= 0"),  # the config's own check
+        ("inference_masks=pick_only", "for baseline"),  # a mask the baseline does not have
+        ("se2_augmentation=true,se2_augmentation=false", "given twice"),
+        ("se2_augmentation", "not name=value"),
+        (" , ", "no training option"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            parse_train_options(text)
+
+
+def test_reproduce_trains_every_model_with_the_train_options_and_keeps_them_with_the_folder(
+    monkeypatch, tmp_path
+):
+    reproduce_module, _ = _stub_reproduce_stages(monkeypatch)
+    args = {}
+    monkeypatch.setattr(reproduce_module.lerobot_runs, "train",
+                        lambda train_dir, **k: args.update({train_dir.name: k["policy_args"],
+                                                            "save_freq": k["save_freq"]})
+                        or train_dir / "pretrained_model")
+    monkeypatch.setattr(reproduce_module, "evaluate_checkpoint", lambda *a, **k: {
+        obj: {"e_pick": 0.05, "e_place": 0.04, "success_rate": 0.5, "n_tasks": 2, "successes": 1,
+              "episode_successes": [True, False], "mean_actions_successful": 5.0}
+        for obj in ("rope", "ring")})
+    preset, out, results = reproduce_module.PRESETS["demo"], tmp_path / "out", tmp_path / "results"
+    options = {"se2_augmentation": True}
+    reproduce_module.reproduce(out, preset, "demo", results, progress=False, train_options=options)
+    assert args["baseline"] == ["--policy.use_graph=false", "--policy.se2_augmentation=true"]
+    assert args["graph_transporter"] == ["--policy.use_graph=true", "--policy.se2_augmentation=true",
+                                         "--policy.detector_path=d"]
+    assert args["save_freq"] == 150 // 4  # a quarter of the run, at most CHECKPOINT_EVERY steps
+    assert "Trained beyond the paper, every model alike: `se2_augmentation=true`" in (
+        results / "results.md").read_text()
+    # resuming the folder: the same options go on, others (or none) are refused before anything runs
+    reproduce_module.reproduce(out, preset, "demo", results, progress=False, train_options=dict(options))
+    for other in ({}, {"se2_augmentation": False}):
+        with pytest.raises(ValueError, match="holds models trained with training options"):
+            reproduce_module.reproduce(out, preset, "demo", results, progress=False, train_options=other)
+    # a folder from before the file was kept: trained checkpoints there had no options
+    legacy = tmp_path / "legacy"
+    monkeypatch.setattr(reproduce_module.lerobot_runs, "trained_steps", lambda run: 150)
+    with pytest.raises(ValueError, match="trained with training options none"):
+        reproduce_module.reproduce(legacy, preset, "demo", results, progress=False, train_options=options)
+    reproduce_module.reproduce(legacy, replace(preset, steps=8000), "demo", results, progress=False)
+    assert "Trained beyond the paper" not in (results / "results.md").read_text()
+    assert args["baseline"] == ["--policy.use_graph=false"]
+    assert args["save_freq"] == reproduce_module.CHECKPOINT_EVERY  # long runs lose at most that many
+
+
+def test_reproduce_cli_passes_train_options_and_rejects_bad_ones(monkeypatch, tmp_path, capsys):
+    from lerobot_graph_transporter.cli import main as cli_main
+    from lerobot_graph_transporter.evaluation import reproduce as reproduce_module
+
+    seen = []
+    monkeypatch.setattr(reproduce_module, "reproduce", lambda *a, **k: seen.append(k["train_options"]))
+    dirs = ["--output-dir", str(tmp_path), "--results-dir", str(tmp_path)]
+    assert cli_main(["reproduce", *dirs]) == 0
+    assert cli_main(["reproduce", *dirs, "--train-options", "se2_augmentation=true"]) == 0
+    assert seen == [{}, {"se2_augmentation": True}]
+    with pytest.raises(SystemExit):
+        cli_main(["reproduce", *dirs, "--train-options", "use_graph=false"])
+    assert "set by reproduce itself" in capsys.readouterr().err
+
+
 def test_reproduce_cli_asks_for_the_goal_mask_row_unless_told_otherwise(monkeypatch, tmp_path):
     from lerobot_graph_transporter.cli import main as cli_main
     from lerobot_graph_transporter.evaluation import reproduce as reproduce_module

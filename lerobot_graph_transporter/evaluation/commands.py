@@ -200,6 +200,7 @@ def _reproduce(args: argparse.Namespace, preset_name: str) -> int:
         inference_mask_rows=tuple(dict.fromkeys(args.inference_masks_rows)),
         test_time_augmentation_rows=tuple(dict.fromkeys(args.test_time_augmentation_rows)),
         rows=tuple(args.rows),
+        train_options=args.train_options,
     )
     print(f"results written to {results_dir / 'results.md'} and {results_dir / 'results.json'}")
     return 0
@@ -274,6 +275,17 @@ def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
         "averages the maps over 8 turns and mirror images, rotations over 4 turns (default: no such row)",
     )
     p.add_argument(
+        "--train-options",
+        default={},
+        type=_train_options,
+        metavar="SETTINGS",
+        help="train every model (Graph-Transporter and baseline alike) with these GraphTransporterConfig "
+        "fields beyond the paper: name=value pairs joined by commas, passed to lerobot-train as "
+        "--policy.NAME=VALUE, e.g. se2_augmentation=true (the best recipe measured, docs/benchmarks.md "
+        "section 3); results.md names them. An output folder keeps the options its models were trained "
+        "with and refuses others (default: none, the paper's training)",
+    )
+    p.add_argument(
         "--rows",
         nargs="*",
         default=[],
@@ -286,6 +298,16 @@ def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
         "the names of the --policy.* flags of `graph-transporter evaluate`, e.g. "
         "graph_transporter:inference_masks=pick_only,place_source=chain,pick_prior=chain,chain_links=on_object",
     )
+
+
+def _train_options(text: str) -> dict:
+    """``name=value,...`` -> typed ``GraphTransporterConfig`` values, for ``--train-options``."""
+    from lerobot_graph_transporter.evaluation.reproduce import parse_train_options
+
+    try:
+        return parse_train_options(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from err
 
 
 def _override_row(text: str) -> tuple:

@@ -4,7 +4,7 @@ Steps (each skipped when its output exists, so an interrupted run resumes):
 1. generate the demonstrations (or reuse them);
 2. pretrain the keypoint detector alone (``keypoint_pretraining``), then train Graph-Transporter
    with it frozen and the no-graph baseline with ``lerobot-train`` on the train split, same
-   steps, batch and seed;
+   steps, batch and seed (and the same ``train_options``, when given, beyond the paper);
 3. imitation error of each on the test split and success on held-out tasks with
    ``lerobot-eval`` (``evaluation.checkpoint``); the trained Graph-Transporter once more for each
    ``inference_masks`` setting asked for (the same weights acting with fewer masks), and each of
@@ -50,6 +50,94 @@ MODEL_ARGS = {
     model: [f"--policy.{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in fields.items()]
     for model, fields in MODEL_CONFIG.items()
 }
+
+
+# Fields ``reproduce`` sets itself (what tells the models apart, the frozen pretrained detector)
+# or that are not the model's (lerobot's own PreTrainedConfig fields): not ``train_options``.
+_SET_BY_REPRODUCE = frozenset({*(k for fields in MODEL_CONFIG.values() for k in fields),
+                               "detector_path", "train_detector"})
+TRAIN_OPTIONS_FILE = "train_options.json"
+CHECKPOINT_EVERY = 500
+"""Most training steps between two checkpoints, so an interrupted run loses at most this many
+(about 5 to 8 minutes on 2 cores); lerobot-train always saves its last step too."""
+
+
+def parse_train_options(text: str) -> dict[str, bool | int | float | str]:
+    """``"name=value,name=value"`` (``--policy.`` before a name allowed) -> typed values of
+    ``GraphTransporterConfig`` fields, checked by building the config of every model with them,
+    e.g. ``"se2_augmentation=true"``: so the best training recipe found (docs/benchmarks.md
+    section 3) is reproducible by the one command, not only the paper's."""
+    import dataclasses
+    import typing
+
+    from lerobot.configs import PreTrainedConfig
+
+    from lerobot_graph_transporter.configuration_graph_transporter import GraphTransporterConfig
+
+    inherited = {f.name for f in dataclasses.fields(PreTrainedConfig)}
+    hints = typing.get_type_hints(GraphTransporterConfig)
+    settable = {
+        f.name: hints[f.name]
+        for f in dataclasses.fields(GraphTransporterConfig)
+        if f.name not in inherited and f.name not in _SET_BY_REPRODUCE and f.init
+        and hints[f.name] in (bool, int, float, str)
+    }
+    options: dict[str, bool | int | float | str] = {}
+    for part in (p.strip() for p in text.split(",") if p.strip()):
+        name, sep, raw = part.partition("=")
+        name, raw = name.strip().removeprefix("--").removeprefix("policy."), raw.strip()
+        if not sep or not raw:
+            raise ValueError(f"{part!r} in {text!r} is not name=value")
+        if name in _SET_BY_REPRODUCE:
+            raise ValueError(f"{name} is set by reproduce itself (it is what tells the models apart, or the "
+                             "pretrained detector), not a training option")
+        if name not in settable:
+            raise ValueError(f"unknown training option {name!r} in {text!r}; choose from {sorted(settable)}")
+        if name in options:
+            raise ValueError(f"{name} given twice in {text!r}")
+        kind = settable[name]
+        try:
+            if kind is bool:
+                if raw.lower() not in ("true", "false"):
+                    raise ValueError(f"expected true or false, got {raw!r}")
+                options[name] = raw.lower() == "true"
+            else:
+                options[name] = kind(raw)
+        except ValueError as err:
+            raise ValueError(f"training option {name}: {err}") from err
+    if not options:
+        raise ValueError(f"no training option in {text!r}: give name=value pairs joined by commas")
+    for model, fields in MODEL_CONFIG.items():
+        try:
+            GraphTransporterConfig(**fields, **options, device="cpu")  # cpu: no device probe
+        except ValueError as err:
+            raise ValueError(f"training options {text!r} for {model}: {err}") from err
+    return options
+
+
+def train_option_args(options: dict[str, bool | int | float | str]) -> list[str]:
+    """``lerobot-train`` flags for ``parse_train_options``' values."""
+    return [f"--policy.{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in options.items()]
+
+
+def check_train_options(output_dir: Path, options: dict, models: tuple[str, ...]) -> None:
+    """Refuse to resume an output folder whose models were trained with other options: its
+    checkpoints would be reused (or continued) under a command that no longer says how they
+    were made. A folder from before this file existed was trained with none."""
+    path = output_dir / TRAIN_OPTIONS_FILE
+    if path.exists():
+        before = json.loads(path.read_text())
+    elif any(lerobot_runs.trained_steps(output_dir / "train" / m) > 0 for m in models):
+        before = {}
+    else:
+        before = options
+    if before != options:
+        raise ValueError(
+            f"{output_dir} holds models trained with training options {before or 'none'}; this run asks "
+            f"for {options or 'none'}. Give another --output-dir (the dataset can be copied or linked "
+            "there to reuse it) or the same options"
+        )
+    path.write_text(json.dumps(options, indent=2))
 
 
 def check_rows(rows: tuple[tuple[str, InferenceOverrides], ...], models: tuple[str, ...]) -> None:
@@ -157,6 +245,7 @@ def reproduce(
     inference_mask_rows: tuple[str, ...] = (),
     test_time_augmentation_rows: tuple[str, ...] = (),
     rows: tuple[tuple[str, InferenceOverrides], ...] = (),
+    train_options: dict[str, bool | int | float | str] | None = None,
 ) -> dict:
     unknown = [s for s in inference_mask_rows if s not in INFERENCE_MASK_ROWS]
     if unknown:
@@ -172,6 +261,8 @@ def reproduce(
     check_rows(rows, models)
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
+    train_options = dict(train_options or {})
+    check_train_options(output_dir, train_options, models)
     (output_dir / "preset.json").write_text(json.dumps({preset_name: asdict(preset)}, indent=2))
     root = output_dir / "dataset"
     repo_id = f"local/graph_transporter_{preset_name}"
@@ -191,7 +282,7 @@ def reproduce(
 
     ours: dict = {}
     checkpoints: dict[str, Path] = {}
-    model_args = {m: list(MODEL_ARGS[m]) for m in models}
+    model_args = {m: [*MODEL_ARGS[m], *train_option_args(train_options)] for m in models}
     detector_report = None
     if "graph_transporter" in models:
         print(f"[2/4] keypoint detector: {preset.detector_steps} steps alone", flush=True)
@@ -225,6 +316,7 @@ def reproduce(
             policy_args=model_args[model],
             device=device,
             log_freq=max(preset.steps // 30, 1),
+            save_freq=min(max(preset.steps // 4, 1), CHECKPOINT_EVERY),
             echo=progress,
         )
         for model in models
@@ -290,6 +382,7 @@ def reproduce(
         "preset": preset_name,
         "steps": preset.steps,
         "batch_size": preset.batch_size,
+        "train_options": train_options,
         "wall_time": times.summary(),
         "detector": ({"steps": preset.detector_steps, **detector_report["val"]} if detector_report else None),
         "figures": [str(p.relative_to(results_dir)) for p in figure_paths],

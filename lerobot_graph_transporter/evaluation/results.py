@@ -132,6 +132,10 @@ def results_markdown(ours: dict, context: dict) -> str:
         f"Preset: {context.get('preset', '?')}; training steps {context.get('steps', '?')} at batch "
         f"{context.get('batch_size', '?')}; wall time {context.get('wall_time', '?')}",
     ]
+    if context.get("train_options"):
+        given = ", ".join(f"{k}={str(v).lower() if isinstance(v, bool) else v}"
+                          for k, v in context["train_options"].items())
+        lines.append(f"Trained beyond the paper, every model alike: `{given}` (`--train-options`)  ")
     detector = context.get("detector")
     if detector:
         lines.append(
