@@ -200,7 +200,7 @@ def _reproduce(args: argparse.Namespace, preset_name: str) -> int:
         inference_mask_rows=tuple(dict.fromkeys(args.inference_masks_rows)),
         test_time_augmentation_rows=tuple(dict.fromkeys(args.test_time_augmentation_rows)),
         rows=tuple(args.rows),
-        train_options=args.train_options,
+        train_options=getattr(args, "train_options", {}),
     )
     print(f"results written to {results_dir / 'results.md'} and {results_dir / 'results.json'}")
     return 0
@@ -276,7 +276,7 @@ def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--train-options",
-        default={},
+        default=argparse.SUPPRESS,  # its own "(default: none ...)" below, not "(default: {})"
         type=_train_options,
         metavar="SETTINGS",
         help="train every model (Graph-Transporter and baseline alike) with these GraphTransporterConfig "
