@@ -336,6 +336,27 @@ def test_logged_runs_get_their_thread_cap_and_label(tmp_path, capsys):
     assert capsys.readouterr().out == "    [graph] step:1 threads 1 1\n"  # progress only, from its step on
 
 
+def test_echoed_training_lines_say_their_exact_step_and_the_time_left(tmp_path, capsys):
+    """A run resumed at step 1,000 logging every 500 of 3,000: LeRobot prints "2K" for 1,500,
+    the echo counts on from the start step and prices the steps left at the line's own pace."""
+    line = "print('INFO step:{} loss:1.0 updt_s:1.100 data_s:0.100')"
+    probe = "; ".join(line.format(step) for step in ("2K", "2K", "2K", "3K"))
+    schedule = lerobot_runs.TrainingSchedule(first_step=1000, steps=3000, log_freq=500)
+    lerobot_runs._run_logged([sys.executable, "-c", probe], tmp_path / "t.log", echo=True, label="graph",
+                             schedule=schedule)
+    notes = [line.split("data_s:0.100")[1] for line in capsys.readouterr().out.splitlines()]
+    assert notes == [  # 1,500 steps left at 1.2 s: 30 min; then 20 min, 10 min; none at the end
+        " (step 1500 of 3000, about 30 min left)",
+        " (step 2000 of 3000, about 20 min left)",
+        " (step 2500 of 3000, about 10 min left)",
+        " (step 3000 of 3000)",
+    ]
+    assert schedule.note(1, "step:1K loss:1.0 updt_s:0.6 data_s:0.0") == (
+        " (step 1500 of 3000, about 15 min left)")
+    assert lerobot_runs.TrainingSchedule(0, 20000, 100).note(1, "updt_s:1.0") == (
+        " (step 100 of 20000, about 5 h 32 min left)")  # 19,900 s
+
+
 def test_side_by_side_trains_every_run_and_raises_a_failure_after_the_rest(trained, tiny_dataset, capsys):
     """One run failing neither stops nor hides the others; its error is raised once all end."""
     copy = trained.parent / "side_by_side"

@@ -14,6 +14,7 @@ import subprocess
 import sys
 from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -32,8 +33,37 @@ def lerobot_executable(name: str) -> str:
     return found
 
 
+def _time_left(seconds: float) -> str:
+    minutes = round(seconds / 60)
+    return f"{minutes // 60} h {minutes % 60:02d} min" if minutes >= 60 else f"{max(minutes, 1)} min"
+
+
+@dataclass(frozen=True)
+class TrainingSchedule:
+    """Where a lerobot-train run starts and ends, so each echoed progress line can say its exact
+    step (LeRobot prints 1.5K as "2K") and the time left at that line's pace."""
+
+    first_step: int
+    steps: int
+    log_freq: int
+
+    def note(self, k: int, line: str) -> str:
+        """For the ``k``-th progress line (1-based) of this run: `` (step S of N, about T left)``."""
+        step = min((self.first_step // self.log_freq + k) * self.log_freq, self.steps)
+        per_step = sum(float(m.group(1)) for m in re.finditer(r"(?:updt_s|data_s):([0-9.eE+-]+)", line))
+        left = ""
+        if per_step and step < self.steps:
+            left = f", about {_time_left((self.steps - step) * per_step)} left"
+        return f" (step {step} of {self.steps}{left})"
+
+
 def _run_logged(
-    cmd: list[str], log_path: Path, echo: bool, threads: int | None = None, label: str = ""
+    cmd: list[str],
+    log_path: Path,
+    echo: bool,
+    threads: int | None = None,
+    label: str = "",
+    schedule: TrainingSchedule | None = None,
 ) -> None:
     log_path.parent.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ)
@@ -47,12 +77,15 @@ def _run_logged(
         log.flush()
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
         assert proc.stdout is not None
+        progress_lines = 0
         for line in proc.stdout:
             log.write(line)
             # Progress lines only, from their step on: LeRobot's tracebacks of the torchcodec
             # fallback are harmless noise, and a real failure's log tail is raised below.
             if echo and "step:" in line:
-                print("   ", prefix + line[line.index("step:") :].rstrip()[:200], flush=True)
+                progress_lines += 1
+                note = schedule.note(progress_lines, line) if schedule else ""
+                print("   ", prefix + line[line.index("step:") :].rstrip()[:200] + note, flush=True)
         code = proc.wait()
     if code != 0:
         tail = "".join(log_path.read_text().splitlines(keepends=True)[-30:])
@@ -96,6 +129,7 @@ def train(
         return checkpoint_dir(train_dir)
     if done > 0:
         cfg = checkpoint_dir(train_dir) / "train_config.json"
+        log_freq = int(json.loads(cfg.read_text()).get("log_freq", log_freq))  # the run's own, resumed
         cmd = [
             lerobot_executable("lerobot-train"),
             f"--config_path={cfg}",
@@ -125,7 +159,8 @@ def train(
             f"--num_workers={num_workers}",
             "--wandb.enable=false",
         ]
-    _run_logged(cmd, log, echo, threads=threads, label=train_dir.name if threads is not None else "")
+    _run_logged(cmd, log, echo, threads=threads, label=train_dir.name if threads is not None else "",
+                schedule=TrainingSchedule(first_step=done, steps=steps, log_freq=log_freq))
     return checkpoint_dir(train_dir)
 
 
