@@ -152,7 +152,7 @@ def check_rows(rows: tuple[tuple[str, InferenceOverrides], ...], models: tuple[s
         if not overrides.given():
             raise ValueError(f"row for {model} gives no setting: it would repeat the {model} row")
         try:
-            overrides.apply(GraphTransporterConfig(**MODEL_CONFIG[model]))
+            overrides.apply(GraphTransporterConfig(**MODEL_CONFIG[model], device="cpu"))  # no device probe
         except ValueError as err:
             raise ValueError(f"row {model}:{overrides.describe()}: {err}") from err
 
