@@ -13,7 +13,25 @@ from __future__ import annotations
 import argparse
 from dataclasses import asdict, dataclass, fields
 
-__all__ = ["InferenceOverrides", "add_inference_arguments"]
+__all__ = ["InferenceOverrides", "add_inference_arguments", "parse_settings"]
+
+
+def parse_settings(text: str, skip_empty: bool = False) -> dict[str, str]:
+    """``"name=value,name=value"`` -> ``{name: value}``, the settings format of every command
+    (``--policy.`` before a name allowed); a part that is not ``name=value`` or a name given twice
+    is a clear error. ``skip_empty`` passes over empty parts (``"a=b, ,"``) instead."""
+    values: dict[str, str] = {}
+    for part in (p.strip() for p in text.split(",")):
+        if skip_empty and not part:
+            continue
+        name, sep, value = part.partition("=")
+        name = name.strip().removeprefix("--").removeprefix("policy.")
+        if not sep or not value.strip():
+            raise ValueError(f"{part!r} in {text!r} is not name=value")
+        if name in values:
+            raise ValueError(f"{name} given twice in {text!r}")
+        values[name] = value.strip()
+    return values
 
 # Per setting: the label of its own output files (another setting is another measurement) and
 # the help of its ``--policy.<name>`` flag.
@@ -90,17 +108,10 @@ class InferenceOverrides:
         """From ``"name=value,name=value"`` (``--policy.`` before a name is allowed), e.g.
         ``"place_source=chain,pick_prior=chain"``; a clear error names what is wrong."""
         names = [f.name for f in fields(cls)]
-        values: dict[str, str] = {}
-        for part in (p.strip() for p in text.split(",")):
-            name, sep, value = part.partition("=")
-            name = name.strip().removeprefix("--").removeprefix("policy.")
-            if not sep or not value.strip():
-                raise ValueError(f"{part!r} in {text!r} is not name=value")
+        values = parse_settings(text)
+        for name in values:
             if name not in names:
                 raise ValueError(f"unknown inference setting {name!r} in {text!r}; choose from {names}")
-            if name in values:
-                raise ValueError(f"{name} given twice in {text!r}")
-            values[name] = value.strip()
         return cls(**values)
 
     @classmethod

@@ -33,6 +33,11 @@ def lerobot_executable(name: str) -> str:
     return found
 
 
+def policy_flags(fields: Mapping[str, Any]) -> list[str]:
+    """``--policy.NAME=VALUE`` for lerobot's command line (draccus reads booleans as true/false)."""
+    return [f"--policy.{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in fields.items()]
+
+
 def _time_left(seconds: float) -> str:
     minutes = round(seconds / 60)
     return f"{minutes // 60} h {minutes % 60:02d} min" if minutes >= 60 else f"{max(minutes, 1)} min"

@@ -37,7 +37,7 @@ from lerobot_graph_transporter.evaluation.results import (
     results_markdown,
     write_results,
 )
-from lerobot_graph_transporter.inference_overrides import InferenceOverrides
+from lerobot_graph_transporter.inference_overrides import InferenceOverrides, parse_settings
 from lerobot_graph_transporter.keypoint_pretraining import DetectorTraining, pretrain_detector
 
 MODEL_CONFIG: dict[str, dict[str, bool | str]] = {
@@ -46,14 +46,11 @@ MODEL_CONFIG: dict[str, dict[str, bool | str]] = {
     "ground_truth_keypoints": {"use_graph": True, "keypoint_source": "ground_truth"},
 }
 """What sets each trained model apart: ``GraphTransporterConfig`` fields (``MODEL_ARGS`` flags)."""
-MODEL_ARGS = {
-    model: [f"--policy.{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in fields.items()]
-    for model, fields in MODEL_CONFIG.items()
-}
+MODEL_ARGS = {model: lerobot_runs.policy_flags(fields) for model, fields in MODEL_CONFIG.items()}
 
 
-# Fields ``reproduce`` sets itself (what tells the models apart, the frozen pretrained detector)
-# or that are not the model's (lerobot's own PreTrainedConfig fields): not ``train_options``.
+# Fields ``reproduce`` sets itself (what tells the models apart, the frozen pretrained detector):
+# not ``train_options`` (nor are lerobot's own PreTrainedConfig fields, left out where parsed).
 _SET_BY_REPRODUCE = frozenset({*(k for fields in MODEL_CONFIG.values() for k in fields),
                                "detector_path", "train_detector"})
 TRAIN_OPTIONS_FILE = "train_options.json"
@@ -83,18 +80,12 @@ def parse_train_options(text: str) -> dict[str, bool | int | float | str]:
         and hints[f.name] in (bool, int, float, str)
     }
     options: dict[str, bool | int | float | str] = {}
-    for part in (p.strip() for p in text.split(",") if p.strip()):
-        name, sep, raw = part.partition("=")
-        name, raw = name.strip().removeprefix("--").removeprefix("policy."), raw.strip()
-        if not sep or not raw:
-            raise ValueError(f"{part!r} in {text!r} is not name=value")
+    for name, raw in parse_settings(text, skip_empty=True).items():
         if name in _SET_BY_REPRODUCE:
             raise ValueError(f"{name} is set by reproduce itself (it is what tells the models apart, or the "
                              "pretrained detector), not a training option")
         if name not in settable:
             raise ValueError(f"unknown training option {name!r} in {text!r}; choose from {sorted(settable)}")
-        if name in options:
-            raise ValueError(f"{name} given twice in {text!r}")
         kind = settable[name]
         try:
             if kind is bool:
@@ -117,7 +108,7 @@ def parse_train_options(text: str) -> dict[str, bool | int | float | str]:
 
 def train_option_args(options: dict[str, bool | int | float | str]) -> list[str]:
     """``lerobot-train`` flags for ``parse_train_options``' values."""
-    return [f"--policy.{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in options.items()]
+    return lerobot_runs.policy_flags(options)
 
 
 def check_train_options(output_dir: Path, options: dict, models: tuple[str, ...]) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from lerobot_graph_transporter.evaluation.lerobot_runs import policy_flags
 from lerobot_graph_transporter.evaluation.metrics import paired_success, wilson_interval
 
 INFERENCE_MASK_ROWS = {
@@ -133,8 +134,7 @@ def results_markdown(ours: dict, context: dict) -> str:
         f"{context.get('batch_size', '?')}; wall time {context.get('wall_time', '?')}",
     ]
     if context.get("train_options"):
-        given = ", ".join(f"{k}={str(v).lower() if isinstance(v, bool) else v}"
-                          for k, v in context["train_options"].items())
+        given = ", ".join(flag.removeprefix("--policy.") for flag in policy_flags(context["train_options"]))
         lines.append(f"Trained beyond the paper, every model alike: `{given}` (`--train-options`)  ")
     detector = context.get("detector")
     if detector:
