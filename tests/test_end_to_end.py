@@ -324,16 +324,18 @@ def test_evaluate_caps_the_threads_of_both_measurements(tmp_path, monkeypatch, c
 
 def test_logged_runs_get_their_thread_cap_and_label(tmp_path, capsys):
     """The cap reaches the child's environment (torch reads it at start-up), echoed lines carry
-    the run's name so that side-by-side logs stay readable."""
+    the run's name so that side-by-side logs stay readable, and long metric lines are echoed whole."""
     probe = (
         "import os; print('OSError: torchcodec noise'); e = os.environ; "
-        "print('INFO ot_train.py step:1 threads', e['OMP_NUM_THREADS'], e['MKL_NUM_THREADS'])"
+        "print('INFO ot_train.py step:1 threads', e['OMP_NUM_THREADS'], e['MKL_NUM_THREADS'], "
+        "'x' * 250, 'place_px_error:7.5')"
     )
     log = tmp_path / "probe.log"
     lerobot_runs._run_logged([sys.executable, "-c", probe], log, echo=True, threads=1, label="graph")
     assert "OSError: torchcodec noise" in log.read_text()
     assert "step:1 threads 1 1" in log.read_text()
-    assert capsys.readouterr().out == "    [graph] step:1 threads 1 1\n"  # progress only, from its step on
+    # progress only, from its step on, to its last metric
+    assert capsys.readouterr().out == f"    [graph] step:1 threads 1 1 {'x' * 250} place_px_error:7.5\n"
 
 
 def test_echoed_training_lines_say_their_exact_step_and_the_time_left(tmp_path, capsys):
@@ -345,16 +347,16 @@ def test_echoed_training_lines_say_their_exact_step_and_the_time_left(tmp_path, 
     lerobot_runs._run_logged([sys.executable, "-c", probe], tmp_path / "t.log", echo=True, label="graph",
                              schedule=schedule)
     notes = [line.split("data_s:0.100")[1] for line in capsys.readouterr().out.splitlines()]
-    assert notes == [  # 1,500 steps left at 1.2 s: 30 min; then 20 min, 10 min; none at the end
-        " (step 1500 of 3000, about 30 min left)",
+    assert notes == [  # none on the first line (start-up); then 1,000 steps left at 1.2 s: 20 min,
+        " (step 1500 of 3000)",  # then 10 min; none at the end
         " (step 2000 of 3000, about 20 min left)",
         " (step 2500 of 3000, about 10 min left)",
         " (step 3000 of 3000)",
     ]
-    assert schedule.note(1, "step:1K loss:1.0 updt_s:0.6 data_s:0.0") == (
-        " (step 1500 of 3000, about 15 min left)")
-    assert lerobot_runs.TrainingSchedule(0, 20000, 100).note(1, "updt_s:1.0") == (
-        " (step 100 of 20000, about 5 h 32 min left)")  # 19,900 s
+    assert schedule.note(2, "step:2K loss:1.0 updt_s:0.6 data_s:0.0") == (
+        " (step 2000 of 3000, about 10 min left)")
+    assert lerobot_runs.TrainingSchedule(0, 20000, 100).note(2, "updt_s:1.0") == (
+        " (step 200 of 20000, about 5 h 30 min left)")  # 19,800 s
 
 
 def test_side_by_side_trains_every_run_and_raises_a_failure_after_the_rest(trained, tiny_dataset, capsys):

@@ -53,11 +53,14 @@ class TrainingSchedule:
     log_freq: int
 
     def note(self, k: int, line: str) -> str:
-        """For the ``k``-th progress line (1-based) of this run: `` (step S of N, about T left)``."""
+        """For the ``k``-th progress line (1-based) of this run: `` (step S of N, about T left)``.
+
+        The first line has no time left: its pace includes the run's start-up (loading the data
+        and the first steps' warm-up), which made the first estimate up to four times too long."""
         step = min((self.first_step // self.log_freq + k) * self.log_freq, self.steps)
         per_step = sum(float(m.group(1)) for m in re.finditer(r"(?:updt_s|data_s):([0-9.eE+-]+)", line))
         left = ""
-        if per_step and step < self.steps:
+        if k > 1 and per_step and step < self.steps:
             left = f", about {_time_left((self.steps - step) * per_step)} left"
         return f" (step {step} of {self.steps}{left})"
 
@@ -90,7 +93,7 @@ def _run_logged(
             if echo and "step:" in line:
                 progress_lines += 1
                 note = schedule.note(progress_lines, line) if schedule else ""
-                print("   ", prefix + line[line.index("step:") :].rstrip()[:200] + note, flush=True)
+                print("   ", prefix + line[line.index("step:") :].rstrip() + note, flush=True)
         code = proc.wait()
     if code != 0:
         tail = "".join(log_path.read_text().splitlines(keepends=True)[-30:])
