@@ -311,30 +311,45 @@ def _stub_reproduce_stages(monkeypatch) -> tuple:
     return reproduce_module, trained
 
 
+def _fake_measurements(monkeypatch, reproduce_module, solved_for) -> tuple[list, list]:
+    """Stand-ins for ``reproduce``'s two measurements: the imitation errors are fixed, and each
+    lerobot-eval run solves the tasks ``solved_for(overrides)``. Returns the lists that record
+    ``(row key, checkpoint's model, overrides)`` per imitation call and ``(row key, object, thread
+    cap)`` per lerobot-eval run."""
+    rows, runs = [], []
+
+    def imitation(checkpoint, root, repo_id, cache, overrides, **kw):
+        rows.append((cache.stem, checkpoint.parent.name, overrides))
+        return {obj: {"e_pick": 0.05, "e_place": 0.04} for obj in ("rope", "ring")}
+
+    def held_out(checkpoint, obj, out, overrides, threads, **kw):
+        runs.append((out.parent.name, obj, threads))
+        solved = solved_for(overrides)
+        return {"success_rate": sum(solved) / len(solved), "n_tasks": len(solved), "successes": sum(solved),
+                "episode_successes": solved, "mean_actions_successful": 5.0}
+
+    monkeypatch.setattr(reproduce_module, "imitation_errors", imitation)
+    monkeypatch.setattr(reproduce_module, "held_out_success", held_out)
+    return rows, runs
+
+
 def test_reproduce_adds_a_row_per_inference_masks_setting_of_the_same_checkpoint(monkeypatch, tmp_path):
     """The extra rows re-evaluate the trained Graph-Transporter (no training) with the override,
     each in its own caches, and reach results.json/md and the paired table."""
     reproduce_module, trained = _stub_reproduce_stages(monkeypatch)
-    calls = []
-
-    def fake_evaluate(checkpoint, root, repo_id, imitation_cache, eval_dir, overrides, **kw):
-        inference_masks = overrides.inference_masks
-        calls.append((checkpoint.parent.name, inference_masks, imitation_cache.name, eval_dir.name))
-        solved = [inference_masks is not None] * 3 + [True]  # the override solves three more tasks
-        return {obj: {"e_pick": 0.05, "e_place": 0.04, "success_rate": sum(solved) / 4, "n_tasks": 4,
-                      "successes": sum(solved), "episode_successes": solved,
-                      "mean_actions_successful": 5.0} for obj in ("rope", "ring")}
-
-    monkeypatch.setattr(reproduce_module, "evaluate_checkpoint", fake_evaluate)
+    # the override solves three more tasks
+    calls, runs = _fake_measurements(monkeypatch, reproduce_module,
+                                     lambda overrides: [overrides.inference_masks is not None] * 3 + [True])
     preset = reproduce_module.PRESETS["demo"]
     ours = reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results",
                                       progress=False, inference_mask_rows=("pick_only",))
     # nothing trained for the extra row; the two models side by side, the cores shared out
     threads = max(1, (os.cpu_count() or 1) // 2)
     assert sorted(trained) == [("baseline", threads), ("graph_transporter", threads)]
-    assert calls[-1] == ("graph_transporter", "pick_only", "graph_transporter_goal_mask_off.json",
-                         "graph_transporter_goal_mask_off")
-    assert [c[1] for c in calls[:-1]] == [None, None]
+    assert [(key, model, o.inference_masks) for key, model, o in calls] == [
+        ("graph_transporter", "graph_transporter", None), ("baseline", "baseline", None),
+        ("graph_transporter_goal_mask_off", "graph_transporter", "pick_only")]
+    assert sorted(runs) == sorted((key, obj, threads) for key, _, _ in calls for obj in ("rope", "ring"))
     assert ours["graph_transporter_goal_mask_off"]["rope"]["successes"] == 4
     data = json.loads((tmp_path / "results" / "results.json").read_text())
     assert data["graph_transporter_goal_mask_off"]["ring"]["success_rate"] == 1.0
@@ -344,6 +359,18 @@ def test_reproduce_adds_a_row_per_inference_masks_setting_of_the_same_checkpoint
     assert f"| {title} | rope | n/a | 100 % |" in md
     assert f"| {title} | rope | 3 | 0 | {mcnemar_exact_p(3, 0):.3f} |" in md
 
+    # one at a time (--eval-jobs 1): each with every core, as before side by side existed
+    runs.clear()
+    reproduce_module.reproduce(tmp_path / "one", replace(preset, eval_jobs=1), "demo", tmp_path / "results1",
+                               progress=False, inference_mask_rows=("pick_only",))
+    assert len(runs) == 6 and {threads for _, _, threads in runs} == {None}
+    # a resumed run with one lerobot-eval left runs it with every core
+    runs.clear()
+    left = ("baseline", "ring")
+    monkeypatch.setattr(reproduce_module, "eval_done", lambda out: (out.parent.name, out.name) != left)
+    reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results", progress=False,
+                               inference_mask_rows=())
+    assert {threads for _, _, threads in runs} == {None}
     with pytest.raises(ValueError, match="unknown inference_masks rows"):
         reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results",
                                    progress=False, inference_mask_rows=("as_trained",))
@@ -356,34 +383,24 @@ def test_reproduce_adds_a_test_time_augmentation_row_for_every_row(monkeypatch, 
     """Each row (every model, each mask row) is evaluated once more with the augmentation, under
     its own key and caches, with its own mask setting kept; the rows reach results.md in order."""
     reproduce_module, trained = _stub_reproduce_stages(monkeypatch)
-    calls = []
-
-    def fake_evaluate(checkpoint, root, repo_id, imitation_cache, eval_dir, overrides, **kw):
-        inference_masks, test_time_augmentation = overrides.inference_masks, overrides.test_time_augmentation
-        calls.append((eval_dir.name, checkpoint.parent.name, inference_masks, test_time_augmentation,
-                      imitation_cache.name))
-        solved = [test_time_augmentation is not None] * 2 + [False, True]
-        return {obj: {"e_pick": 0.05, "e_place": 0.04, "success_rate": sum(solved) / 4, "n_tasks": 4,
-                      "successes": sum(solved), "episode_successes": solved,
-                      "mean_actions_successful": 5.0} for obj in ("rope", "ring")}
-
-    monkeypatch.setattr(reproduce_module, "evaluate_checkpoint", fake_evaluate)
+    calls, runs = _fake_measurements(
+        monkeypatch, reproduce_module,
+        lambda overrides: [overrides.test_time_augmentation is not None] * 2 + [False, True])
     preset = reproduce_module.PRESETS["demo"]
     ours = reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results", progress=False,
                                       inference_mask_rows=("pick_only",),
                                       test_time_augmentation_rows=("dihedral",))
     assert sorted(name for name, _ in trained) == ["baseline", "graph_transporter"]  # none for extra rows
-    assert calls == [
-        ("graph_transporter", "graph_transporter", None, None, "graph_transporter.json"),
-        ("baseline", "baseline", None, None, "baseline.json"),
-        ("graph_transporter_goal_mask_off", "graph_transporter", "pick_only", None,
-         "graph_transporter_goal_mask_off.json"),
-        ("graph_transporter_tta_dihedral", "graph_transporter", None, "dihedral",
-         "graph_transporter_tta_dihedral.json"),
-        ("baseline_tta_dihedral", "baseline", None, "dihedral", "baseline_tta_dihedral.json"),
-        ("graph_transporter_goal_mask_off_tta_dihedral", "graph_transporter", "pick_only", "dihedral",
-         "graph_transporter_goal_mask_off_tta_dihedral.json"),
+    assert [(key, model, o.inference_masks, o.test_time_augmentation) for key, model, o in calls] == [
+        ("graph_transporter", "graph_transporter", None, None),
+        ("baseline", "baseline", None, None),
+        ("graph_transporter_goal_mask_off", "graph_transporter", "pick_only", None),
+        ("graph_transporter_tta_dihedral", "graph_transporter", None, "dihedral"),
+        ("baseline_tta_dihedral", "baseline", None, "dihedral"),
+        ("graph_transporter_goal_mask_off_tta_dihedral", "graph_transporter", "pick_only", "dihedral"),
     ]
+    assert sorted((key, obj) for key, obj, _ in runs) == sorted(
+        (key, obj) for key, _, _ in calls for obj in ("rope", "ring"))
     assert ours["baseline_tta_dihedral"]["rope"]["successes"] == 3
     data = json.loads((tmp_path / "results" / "results.json").read_text())
     assert data["graph_transporter_goal_mask_off_tta_dihedral"]["ring"]["success_rate"] == 0.75
@@ -435,10 +452,7 @@ def test_reproduce_trains_every_model_with_the_train_options_and_keeps_them_with
                         lambda train_dir, **k: args.update({train_dir.name: k["policy_args"],
                                                             "save_freq": k["save_freq"]})
                         or train_dir / "pretrained_model")
-    monkeypatch.setattr(reproduce_module, "evaluate_checkpoint", lambda *a, **k: {
-        obj: {"e_pick": 0.05, "e_place": 0.04, "success_rate": 0.5, "n_tasks": 2, "successes": 1,
-              "episode_successes": [True, False], "mean_actions_successful": 5.0}
-        for obj in ("rope", "ring")})
+    _fake_measurements(monkeypatch, reproduce_module, lambda overrides: [True, False])
     preset, out, results = reproduce_module.PRESETS["demo"], tmp_path / "out", tmp_path / "results"
     options = {"se2_augmentation": True}
     reproduce_module.reproduce(out, preset, "demo", results, progress=False, train_options=options)
@@ -599,17 +613,10 @@ def test_reproduce_rows_re_evaluate_a_trained_model_with_any_inference_settings(
     legends = []
     monkeypatch.setattr(reproduce_module.figures, "make_all",
                         lambda *a, titles, **k: legends.append(titles) or [])
-    calls = []
+    def solved(overrides):  # placing by chain solves two more tasks
+        return [overrides.place_source == "chain"] * 2 + [False, True]
 
-    def fake_evaluate(checkpoint, root, repo_id, imitation_cache, eval_dir, overrides, **kw):
-        calls.append((eval_dir.name, checkpoint.parent.name, overrides, imitation_cache.name))
-        kw["spent"]("lerobot-eval", 1.5)
-        solved = [overrides.place_source == "chain"] * 2 + [False, True]
-        return {obj: {"e_pick": 0.05, "e_place": 0.04, "success_rate": sum(solved) / 4, "n_tasks": 4,
-                      "successes": sum(solved), "episode_successes": solved,
-                      "mean_actions_successful": 5.0} for obj in ("rope", "ring")}
-
-    monkeypatch.setattr(reproduce_module, "evaluate_checkpoint", fake_evaluate)
+    calls, runs = _fake_measurements(monkeypatch, reproduce_module, solved)
     best = InferenceOverrides(inference_masks="pick_only", place_source="chain", chain_links="on_object")
     plain = InferenceOverrides(place_source="chain")
     rows = (("graph_transporter", best), ("baseline", plain), ("graph_transporter", best))
@@ -620,17 +627,25 @@ def test_reproduce_rows_re_evaluate_a_trained_model_with_any_inference_settings(
     graph_key = "graph_transporter_masks_pick_only_place_chain_links_on_object"
     assert [c[0] for c in calls] == ["graph_transporter", "baseline", "graph_transporter_tta_dihedral",
                                      "baseline_tta_dihedral", graph_key, "baseline_place_chain"]
-    assert calls[4] == (graph_key, "graph_transporter", best, f"{graph_key}.json")
+    assert calls[4] == (graph_key, "graph_transporter", best)
     assert calls[5][1:3] == ("baseline", plain)
     assert sorted(name for name, _ in trained) == ["baseline", "graph_transporter"]
     assert ours[graph_key]["rope"]["successes"] == 3
-    # each kind of row's time is kept apart (two evaluations of each kind here)
+    # each kind of row's lerobot-eval runs are one stage, timed apart, after the stage before it
+    order = [key for key, _, _ in runs]  # two objects of two rows per stage
+    assert [sorted(set(order[i:i + 4])) for i in (0, 4, 8)] == [
+        ["baseline", "graph_transporter"], ["baseline_tta_dihedral", "graph_transporter_tta_dihedral"],
+        ["baseline_place_chain", graph_key]]
     timings = json.loads((tmp_path / "out" / "timings.json").read_text())
-    assert {k: v for k, v in timings.items() if k.startswith("lerobot-eval")} == {
-        "lerobot-eval": 3.0,
-        "lerobot-eval, test-time augmentation rows": 3.0,
-        "lerobot-eval, --rows rows": 3.0,
-    }
+    evals = {k: v for k, v in timings.items() if k.startswith("lerobot-eval")}
+    assert sorted(evals) == ["lerobot-eval", "lerobot-eval, --rows rows",
+                             "lerobot-eval, test-time augmentation rows"]
+    # resumed with every run done: nothing runs again (the stand-in reads them) and no time is added
+    monkeypatch.setattr(reproduce_module, "eval_done", lambda out: True)
+    reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results", progress=False,
+                               inference_mask_rows=(), test_time_augmentation_rows=("dihedral",), rows=rows)
+    assert {k: v for k, v in json.loads((tmp_path / "out" / "timings.json").read_text()).items()
+            if k.startswith("lerobot-eval")} == evals
     data = json.loads((tmp_path / "results" / "results.json").read_text())
     assert data["baseline_place_chain"]["ring"]["success_rate"] == 0.75
     md = (tmp_path / "results" / "results.md").read_text()

@@ -48,6 +48,87 @@ def _torch_threads(threads: int | None) -> Iterator[None]:
         torch.set_num_threads(before)
 
 
+def imitation_errors(
+    checkpoint: Path,
+    dataset_root: Path,
+    repo_id: str,
+    cache: Path,
+    split: str = "test",
+    device: str = "cpu",
+    progress: bool = True,
+    spent: Callable[[str, float], None] | None = None,
+    overrides: InferenceOverrides | None = None,
+    threads: int | None = None,
+) -> dict[str, dict]:
+    """``{object: {e_pick, e_place, n_frames}}`` on ``split``, kept in the JSON file ``cache``
+    (reused when it exists); it runs in this process, its torch threads capped to ``threads``."""
+    if cache.exists():
+        return json.loads(cache.read_text())
+    print(f"imitation error of {checkpoint} on the {split} split", flush=True)
+    t0 = time.perf_counter()
+    with _torch_threads(threads):
+        errors = evaluate_imitation(
+            checkpoint, dataset_root, repo_id, split, device=device, progress=progress, overrides=overrides
+        )
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    cache.write_text(json.dumps(errors, indent=2))
+    if spent:
+        spent("imitation", time.perf_counter() - t0)
+    return errors
+
+
+def held_out_success(
+    checkpoint: Path,
+    obj: str,
+    out: Path,
+    eval_episodes: int,
+    seed: int = EVAL_SEED,
+    eval_batch_size: int = 2,
+    device: str = "cpu",
+    progress: bool = True,
+    spent: Callable[[str, float], None] | None = None,
+    overrides: InferenceOverrides | None = None,
+    threads: int | None = None,
+) -> dict:
+    """``lerobot-eval`` of one object on ``eval_episodes`` held-out tasks from ``seed``, in the
+    folder ``out`` (reused when it holds lerobot-eval's result), with the simulation fingerprint
+    of the install that ran it kept beside it."""
+    task = ENV_TASKS[obj]
+    done = eval_done(out)
+    if not done:
+        print(f"lerobot-eval {checkpoint} on {task}: {eval_episodes} held-out tasks", flush=True)
+    t0 = time.perf_counter()
+    summary = lerobot_runs.evaluate(
+        out,
+        checkpoint,
+        task,
+        eval_episodes,
+        seed=seed,
+        batch_size=eval_batch_size,
+        device=device,
+        echo=progress,
+        policy_overrides=(overrides or InferenceOverrides()).given() or None,
+        threads=threads,
+    )
+    if summary["n_tasks"] != eval_episodes:
+        raise ValueError(
+            f"{out} holds {summary['n_tasks']} episodes, not {eval_episodes}; remove it to re-run"
+        )
+    if not done and spent:
+        spent("lerobot-eval", time.perf_counter() - t0)
+    # Which simulation made these episodes: this install's when they were run now; reused ones
+    # keep the digest written beside them (none for folders older than the digest).
+    if not done:
+        (out / FINGERPRINT_FILE).write_text(simulation_fingerprint() + "\n")
+    summary["simulation_fingerprint"] = recorded_fingerprint(out)
+    return summary
+
+
+def eval_done(out: Path) -> bool:
+    """Whether ``out`` holds a finished lerobot-eval run (``held_out_success`` then only reads it)."""
+    return (Path(out) / "eval_info.json").exists()
+
+
 def evaluate_checkpoint(
     checkpoint: Path,
     dataset_root: Path,
@@ -76,55 +157,11 @@ def evaluate_checkpoint(
         raise ValueError(f"eval_episodes must be >= 1, got {eval_episodes}")
     if threads is not None and threads < 1:
         raise ValueError(f"--threads must be >= 1, got {threads}")
-    if imitation_cache.exists():
-        errors = json.loads(imitation_cache.read_text())
-    else:
-        print(f"imitation error of {checkpoint} on the {split} split", flush=True)
-        t0 = time.perf_counter()
-        with _torch_threads(threads):
-            errors = evaluate_imitation(
-                checkpoint,
-                dataset_root,
-                repo_id,
-                split,
-                device=device,
-                progress=progress,
-                overrides=overrides,
-            )
-        imitation_cache.parent.mkdir(parents=True, exist_ok=True)
-        imitation_cache.write_text(json.dumps(errors, indent=2))
-        if spent:
-            spent("imitation", time.perf_counter() - t0)
+    errors = imitation_errors(checkpoint, dataset_root, repo_id, imitation_cache, split, device, progress,
+                              spent, overrides, threads)
     measured = {obj: dict(values) for obj, values in errors.items()}
-    given = (overrides or InferenceOverrides()).given()
-    for obj, task in ENV_TASKS.items():
-        out = eval_dir / obj
-        done = (out / "eval_info.json").exists()
-        if not done:
-            print(f"lerobot-eval {checkpoint} on {task}: {eval_episodes} held-out tasks", flush=True)
-        t0 = time.perf_counter()
-        summary = lerobot_runs.evaluate(
-            out,
-            checkpoint,
-            task,
-            eval_episodes,
-            seed=seed,
-            batch_size=eval_batch_size,
-            device=device,
-            echo=progress,
-            policy_overrides=given or None,
-            threads=threads,
-        )
-        if summary["n_tasks"] != eval_episodes:
-            raise ValueError(
-                f"{out} holds {summary['n_tasks']} episodes, not {eval_episodes}; remove it to re-run"
-            )
-        if not done and spent:
-            spent("lerobot-eval", time.perf_counter() - t0)
-        # Which simulation made these episodes: this install's when they were run now; reused ones
-        # keep the digest written beside them (none for folders older than the digest).
-        if not done:
-            (out / FINGERPRINT_FILE).write_text(simulation_fingerprint() + "\n")
-        summary["simulation_fingerprint"] = recorded_fingerprint(out)
-        measured.setdefault(obj, {}).update(summary)
+    for obj in ENV_TASKS:
+        measured.setdefault(obj, {}).update(held_out_success(
+            checkpoint, obj, eval_dir / obj, eval_episodes, seed, eval_batch_size, device, progress, spent,
+            overrides, threads))
     return measured

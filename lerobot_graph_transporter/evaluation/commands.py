@@ -233,6 +233,11 @@ PRESET_FLAGS = {
         "train_jobs",
         "models trained at once, the CPU cores shared out evenly (1: one after the other with all cores)",
     ),
+    "--eval-jobs": (
+        "eval_jobs",
+        "lerobot-eval runs at once (one object of one results row each), the CPU cores shared out evenly "
+        "(1: one after the other with all cores)",
+    ),
 }
 
 

@@ -12,9 +12,10 @@ import re
 import shutil
 import subprocess
 import sys
-from collections.abc import Mapping
+from collections.abc import Callable, Collection, Mapping
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -172,32 +173,46 @@ def train(
     return checkpoint_dir(train_dir)
 
 
-def train_side_by_side(runs: Mapping[str, Mapping[str, Any]], jobs: int) -> dict[str, Path]:
-    """``train`` each of ``runs`` (name -> its keyword arguments), ``jobs`` at a time, the CPU's
-    cores shared out evenly.
+def side_by_side[T](
+    work: Mapping[str, Callable[[int | None], T]], jobs: int, pending: Collection[str], what: str
+) -> dict[str, T]:
+    """Call each of ``work`` (name -> function of a thread cap), ``jobs`` at a time, the CPU's
+    cores shared out evenly among those ``pending`` (the others have nothing left to run and take
+    no share; they are called too, to read what they made).
 
-    Why: with batch 8 the convolutions keep two cores only partly busy, so on a small CPU two
-    one-thread trainings side by side finish before the same two one after the other (21 %
-    sooner on 2 cores, ``scripts/benchmark_train_jobs.py``, docs/benchmarks.md section 3). Runs already
-    trained to their steps take no share of the cores. Every run is resumable, so a failure in
-    one stops nothing else; the first failure is raised once all have ended."""
+    Why: one small-batch torch process keeps two cores only partly busy, so on a small CPU two
+    one-thread runs side by side finish before the same two one after the other (training: 21 %
+    sooner on 2 cores, ``scripts/benchmark_train_jobs.py``, docs/benchmarks.md section 3). Every
+    run is resumable, so a failure in one stops nothing else; the first failure is raised once all
+    have ended. With one job (or one pending run) each is called in turn with no cap."""
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
-    to_train = [name for name, args in runs.items() if trained_steps(args["train_dir"]) < args["steps"]]
-    jobs = min(jobs, len(to_train))
+    jobs = min(jobs, len(pending))
     if jobs <= 1:
-        return {name: train(**kwargs) for name, kwargs in runs.items()}
+        return {name: call(None) for name, call in work.items()}
     threads = max(1, (os.cpu_count() or 1) // jobs)
     with ThreadPoolExecutor(max_workers=jobs) as pool:
-        futures = {pool.submit(train, **{"threads": threads, **args}): name for name, args in runs.items()}
+        futures = {pool.submit(call, threads): name for name, call in work.items()}
         errors: list[BaseException] = []
         for future in as_completed(futures):
             if (error := future.exception()) is not None:
                 errors.append(error)
-                print(f"    [{futures[future]}] training failed: {str(error).splitlines()[0]}", flush=True)
+                print(f"    [{futures[future]}] {what} failed: {str(error).splitlines()[0]}", flush=True)
     if errors:
         raise errors[0]
     return {name: future.result() for future, name in futures.items()}
+
+
+def train_side_by_side(runs: Mapping[str, Mapping[str, Any]], jobs: int) -> dict[str, Path]:
+    """``train`` each of ``runs`` (name -> its keyword arguments) through ``side_by_side``; runs
+    already trained to their steps take no share of the cores."""
+    pending = [name for name, args in runs.items() if trained_steps(args["train_dir"]) < args["steps"]]
+    work = {name: partial(_train_capped, args) for name, args in runs.items()}
+    return side_by_side(work, jobs, pending, "training")
+
+
+def _train_capped(args: Mapping[str, Any], threads: int | None) -> Path:
+    return train(**{**args, "threads": threads}) if threads is not None else train(**args)
 
 
 def learning_curve(train_log: Path) -> list[dict[str, float]]:

@@ -20,13 +20,21 @@ import platform
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import Any
 
 from lerobot_graph_transporter.demonstrations.generate import episodes_of, generate
 from lerobot_graph_transporter.demonstrations.plan import GenerationPlan
 from lerobot_graph_transporter.evaluation import figures, lerobot_runs
-from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED, evaluate_checkpoint
+from lerobot_graph_transporter.evaluation.checkpoint import (
+    ENV_TASKS,
+    EVAL_SEED,
+    eval_done,
+    held_out_success,
+    imitation_errors,
+)
 from lerobot_graph_transporter.evaluation.results import (
     INFERENCE_MASK_ROWS,
     TEST_TIME_AUGMENTATION_ROWS,
@@ -157,6 +165,7 @@ class Preset:
     detector_steps: int = 1500
     workers: int = 2
     train_jobs: int = 2  # models trained at once, the cores shared out (lerobot_runs.train_side_by_side)
+    eval_jobs: int = 2  # lerobot-eval runs at once, one object of one row each, the cores shared out
     eval_batch_size: int = 2  # lerobot-eval runs this many envs in parallel processes
     seed: int = 0
     eval_seed: int = EVAL_SEED
@@ -223,6 +232,11 @@ class StageTimes:
         total = sum(self.seconds.values())
         parts = ", ".join(f"{k} {v / 60:.1f} min" for k, v in self.seconds.items())
         return f"{total / 60:.1f} min in all ({parts})"
+
+
+def _held_out_job(**kwargs: Any) -> Callable[[int | None], dict]:
+    """``held_out_success`` with these arguments, as a function of its thread cap (``side_by_side``)."""
+    return lambda threads: held_out_success(**kwargs, threads=threads)
 
 
 def reproduce(
@@ -337,27 +351,52 @@ def reproduce(
         if key not in row_titles:
             row_titles[key] = override_title(model, overrides)
             evaluations.append((key, checkpoints[model], overrides, ", --rows rows"))
+    # The imitation errors run in this process, one row at a time; then every row's lerobot-eval
+    # runs ``eval_jobs`` at a time (one object of one row each), a stage at a time so that each
+    # stage's recorded time is its wall time.
     for key, checkpoint, overrides, stage in evaluations:
         setting = f" with {overrides.describe()}" if overrides.given() else ""
-        print(
-            f"[3/4] {key}: imitation error on the test split, lerobot-eval on "
-            f"{preset.eval_episodes} held-out tasks per object{setting}",
-            flush=True,
-        )
-        ours[key] = evaluate_checkpoint(
+        print(f"[3/4] {key}: imitation error on the test split{setting}", flush=True)
+        errors = imitation_errors(
             checkpoint,
             root,
             repo_id,
-            imitation_cache=output_dir / "imitation" / f"{key}.json",
-            eval_dir=output_dir / "eval" / key,
-            eval_episodes=preset.eval_episodes,
-            seed=preset.eval_seed,
-            eval_batch_size=preset.eval_batch_size,
+            output_dir / "imitation" / f"{key}.json",
             device=device,
             progress=progress,
             spent=lambda part, seconds, stage=stage: times.add(part + stage, seconds),
             overrides=overrides,
         )
+        ours[key] = {obj: dict(values) for obj, values in errors.items()}
+    for stage in dict.fromkeys(stage for *_, stage in evaluations):
+        work = {
+            f"{key}/{obj}": _held_out_job(
+                checkpoint=checkpoint,
+                obj=obj,
+                out=output_dir / "eval" / key / obj,
+                eval_episodes=preset.eval_episodes,
+                seed=preset.eval_seed,
+                eval_batch_size=preset.eval_batch_size,
+                device=device,
+                progress=progress,
+                overrides=overrides,
+            )
+            for key, checkpoint, overrides, row_stage in evaluations
+            if row_stage == stage
+            for obj in ENV_TASKS
+        }
+        pending = [name for name in work if not eval_done(output_dir / "eval" / name)]
+        if pending:
+            together = f", {min(preset.eval_jobs, len(pending))} at a time" if preset.eval_jobs > 1 else ""
+            print(f"[3/4] lerobot-eval on {preset.eval_episodes} held-out tasks per object: "
+                  f"{len(pending)} runs{together} ({', '.join(pending)})", flush=True)
+        t0 = time.perf_counter()
+        measured = lerobot_runs.side_by_side(work, preset.eval_jobs, pending, "lerobot-eval")
+        for name, summary in measured.items():
+            key, obj = name.split("/")
+            ours[key].setdefault(obj, {}).update(summary)
+        if pending:
+            times.add("lerobot-eval" + stage, time.perf_counter() - t0)
 
     print("[4/4] results and figures", flush=True)
     figure_dir = results_dir / "figures"
