@@ -1,6 +1,6 @@
 """The two measurements of one checkpoint: imitation error on a split and lerobot-eval success.
 
-``reproduce`` runs this for each model it trains, and ``graph-transporter evaluate`` for any
+``reproduce`` runs them for each model it trains, and ``graph-transporter evaluate`` for any
 checkpoint (one made by plain ``lerobot-train --config_path=configs/...``, say), with the same
 held-out task seed, so that the numbers are comparable with docs/results.md. Both parts are
 cached on disk, so an interrupted evaluation resumes where it stopped.
@@ -93,6 +93,8 @@ def held_out_success(
     """``lerobot-eval`` of one object on ``eval_episodes`` held-out tasks from ``seed``, in the
     folder ``out`` (reused when it holds lerobot-eval's result), with the simulation fingerprint
     of the install that ran it kept beside it."""
+    if eval_episodes < 1:
+        raise ValueError(f"eval_episodes must be >= 1, got {eval_episodes}")
     task = ENV_TASKS[obj]
     done = eval_done(out)
     if not done:
@@ -127,41 +129,3 @@ def held_out_success(
 def eval_done(out: Path) -> bool:
     """Whether ``out`` holds a finished lerobot-eval run (``held_out_success`` then only reads it)."""
     return (Path(out) / "eval_info.json").exists()
-
-
-def evaluate_checkpoint(
-    checkpoint: Path,
-    dataset_root: Path,
-    repo_id: str,
-    imitation_cache: Path,
-    eval_dir: Path,
-    eval_episodes: int,
-    seed: int = EVAL_SEED,
-    eval_batch_size: int = 2,
-    split: str = "test",
-    device: str = "cpu",
-    progress: bool = True,
-    spent: Callable[[str, float], None] | None = None,
-    overrides: InferenceOverrides | None = None,
-    threads: int | None = None,
-) -> dict[str, dict]:
-    """``{object: {e_pick, e_place, n_frames, success_rate, n_tasks, ...}}`` for rope and ring.
-
-    ``imitation_cache`` is a JSON file and ``eval_dir / <object>`` lerobot-eval's output folder;
-    what exists is reused. ``spent(stage, seconds)`` is told the time of each part that ran.
-    ``overrides`` replace the checkpoint's settings in both measurements. ``threads`` caps torch's CPU
-    threads in both (None: all cores), so that evaluations run side by side do not fight over the
-    cores.
-    """
-    if eval_episodes < 1:
-        raise ValueError(f"eval_episodes must be >= 1, got {eval_episodes}")
-    if threads is not None and threads < 1:
-        raise ValueError(f"--threads must be >= 1, got {threads}")
-    errors = imitation_errors(checkpoint, dataset_root, repo_id, imitation_cache, split, device, progress,
-                              spent, overrides, threads)
-    measured = {obj: dict(values) for obj, values in errors.items()}
-    for obj in ENV_TASKS:
-        measured.setdefault(obj, {}).update(held_out_success(
-            checkpoint, obj, eval_dir / obj, eval_episodes, seed, eval_batch_size, device, progress, spent,
-            overrides, threads))
-    return measured

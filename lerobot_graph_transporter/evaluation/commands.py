@@ -36,26 +36,26 @@ def _cmd_imitation(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from lerobot_graph_transporter.evaluation.checkpoint import evaluate_checkpoint
+    from lerobot_graph_transporter.evaluation.checkpoint import ENV_TASKS, held_out_success, imitation_errors
     from lerobot_graph_transporter.evaluation.metrics import wilson_interval
 
+    if args.threads is not None and args.threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {args.threads}")
+    if args.eval_episodes < 1:
+        raise ValueError(f"--eval-episodes must be >= 1, got {args.eval_episodes}")
     # Another inference setting is another measurement: its own cache files, never the checkpoint's.
     overrides = InferenceOverrides.from_args(args)
     suffix = overrides.suffix()
-    measured = evaluate_checkpoint(
-        args.policy_path,
-        args.dataset_root,
-        args.dataset_repo_id,
-        imitation_cache=args.output_dir / f"imitation_{args.split}{suffix}.json",
-        eval_dir=args.output_dir / f"eval{suffix}",
-        eval_episodes=args.eval_episodes,
-        seed=args.seed,
-        eval_batch_size=args.eval_batch_size,
-        split=args.split,
-        device=args.device,
-        overrides=overrides,
-        threads=args.threads,
-    )
+    common = dict(device=args.device, overrides=overrides, threads=args.threads)
+    imitation_cache = args.output_dir / f"imitation_{args.split}{suffix}.json"
+    errors = imitation_errors(args.policy_path, args.dataset_root, args.dataset_repo_id, imitation_cache,
+                              split=args.split, **common)
+    measured = {
+        obj: {**errors[obj], **held_out_success(
+            args.policy_path, obj, args.output_dir / f"eval{suffix}" / obj, args.eval_episodes,
+            seed=args.seed, eval_batch_size=args.eval_batch_size, **common)}
+        for obj in ENV_TASKS
+    }
     lines = [
         "| object | e_pick | e_place | success | 95 % CI | tasks | mean actions (successful) |",
         "|---|---|---|---|---|---|---|",
