@@ -701,3 +701,20 @@ def test_the_machine_line_of_results_names_the_simulation_build():
     line = _machine()
     assert "cores" in line and "pybullet " in line and "numpy " in line
     assert line.endswith(f"simulation fingerprint {simulation_fingerprint()}")
+
+
+def test_a_stage_of_runs_side_by_side_counts_its_wall_time_once_as_each_run_ends(monkeypatch, tmp_path):
+    """Two evaluations side by side, ending 5 s and 9 s after the stage began: 9 s in all (not
+    14), written as each ends so an interruption keeps what ended; a run that was already done
+    (nothing ran) adds nothing."""
+    from lerobot_graph_transporter.evaluation import reproduce as reproduce_module
+
+    clock_times = iter([10.0, 15.0, 19.0])
+    monkeypatch.setattr(reproduce_module.time, "perf_counter", lambda: next(clock_times))
+    times = reproduce_module.StageTimes(tmp_path / "timings.json")
+    clock = reproduce_module.StageClock(times, "lerobot-eval", ["a/rope", "a/ring"])
+    clock.ended("done/rope")
+    clock.ended("a/ring")
+    assert json.loads((tmp_path / "timings.json").read_text()) == {"lerobot-eval": 5.0}
+    clock.ended("a/rope")
+    assert reproduce_module.StageTimes(tmp_path / "timings.json").seconds == {"lerobot-eval": 9.0}

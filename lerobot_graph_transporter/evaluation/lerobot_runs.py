@@ -174,7 +174,11 @@ def train(
 
 
 def side_by_side[T](
-    work: Mapping[str, Callable[[int | None], T]], jobs: int, pending: Collection[str], what: str
+    work: Mapping[str, Callable[[int | None], T]],
+    jobs: int,
+    pending: Collection[str],
+    what: str,
+    on_done: Callable[[str], None] | None = None,
 ) -> dict[str, T]:
     """Call each of ``work`` (name -> function of a thread cap), ``jobs`` at a time, the CPU's
     cores shared out evenly among those ``pending`` (the others have nothing left to run and take
@@ -184,12 +188,18 @@ def side_by_side[T](
     one-thread runs side by side finish before the same two one after the other (training: 21 %
     sooner on 2 cores, ``scripts/benchmark_train_jobs.py``, docs/benchmarks.md section 3). Every
     run is resumable, so a failure in one stops nothing else; the first failure is raised once all
-    have ended. With one job (or one pending run) each is called in turn with no cap."""
+    have ended. With one job (or one pending run) each is called in turn with no cap.
+    ``on_done(name)`` is told of each run that ends without error, as it ends."""
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
     jobs = min(jobs, len(pending))
+    done = on_done or (lambda name: None)
     if jobs <= 1:
-        return {name: call(None) for name, call in work.items()}
+        results = {}
+        for name, call in work.items():
+            results[name] = call(None)
+            done(name)
+        return results
     threads = max(1, (os.cpu_count() or 1) // jobs)
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         futures = {pool.submit(call, threads): name for name, call in work.items()}
@@ -198,6 +208,8 @@ def side_by_side[T](
             if (error := future.exception()) is not None:
                 errors.append(error)
                 print(f"    [{futures[future]}] {what} failed: {str(error).splitlines()[0]}", flush=True)
+            else:
+                done(futures[future])
     if errors:
         raise errors[0]
     return {name: future.result() for future, name in futures.items()}

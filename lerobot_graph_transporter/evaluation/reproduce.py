@@ -234,6 +234,22 @@ class StageTimes:
         return f"{total / 60:.1f} min in all ({parts})"
 
 
+class StageClock:
+    """A stage of runs side by side: its wall time, added to ``times`` as each of its ``pending``
+    runs ends, so that an interruption loses only the time of the runs under way (as with one run
+    at a time) and no time is counted twice."""
+
+    def __init__(self, times: StageTimes, stage: str, pending: list[str]) -> None:
+        self.times, self.stage, self.pending = times, stage, set(pending)
+        self.mark = time.perf_counter()
+
+    def ended(self, name: str) -> None:
+        if name in self.pending:
+            now = time.perf_counter()
+            self.times.add(self.stage, now - self.mark)
+            self.mark = now
+
+
 def _held_out_job(**kwargs: Any) -> Callable[[int | None], dict]:
     """``held_out_success`` with these arguments, as a function of its thread cap (``side_by_side``)."""
     return lambda threads: held_out_success(**kwargs, threads=threads)
@@ -390,13 +406,12 @@ def reproduce(
             together = f", {min(preset.eval_jobs, len(pending))} at a time" if preset.eval_jobs > 1 else ""
             print(f"[3/4] lerobot-eval on {preset.eval_episodes} held-out tasks per object: "
                   f"{len(pending)} runs{together} ({', '.join(pending)})", flush=True)
-        t0 = time.perf_counter()
-        measured = lerobot_runs.side_by_side(work, preset.eval_jobs, pending, "lerobot-eval")
+        clock = StageClock(times, "lerobot-eval" + stage, pending)
+        measured = lerobot_runs.side_by_side(work, preset.eval_jobs, pending, "lerobot-eval",
+                                             on_done=clock.ended)
         for name, summary in measured.items():
             key, obj = name.split("/")
             ours[key].setdefault(obj, {}).update(summary)
-        if pending:
-            times.add("lerobot-eval" + stage, time.perf_counter() - t0)
 
     print("[4/4] results and figures", flush=True)
     figure_dir = results_dir / "figures"
