@@ -86,7 +86,6 @@ def held_out_success(
     eval_batch_size: int = 2,
     device: str = "cpu",
     progress: bool = True,
-    spent: Callable[[str, float], None] | None = None,
     overrides: InferenceOverrides | None = None,
     threads: int | None = None,
 ) -> dict:
@@ -99,7 +98,6 @@ def held_out_success(
     done = eval_done(out)
     if not done:
         print(f"lerobot-eval {checkpoint} on {task}: {eval_episodes} held-out tasks", flush=True)
-    t0 = time.perf_counter()
     summary = lerobot_runs.evaluate(
         out,
         checkpoint,
@@ -116,8 +114,6 @@ def held_out_success(
         raise ValueError(
             f"{out} holds {summary['n_tasks']} episodes, not {eval_episodes}; remove it to re-run"
         )
-    if not done and spent:
-        spent("lerobot-eval", time.perf_counter() - t0)
     # Which simulation made these episodes: this install's when they were run now; reused ones
     # keep the digest written beside them (none for folders older than the digest).
     if not done:
