@@ -4,6 +4,7 @@ then the imitation metric, the model card and loading by repo id from the Hub ca
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -291,7 +292,7 @@ def test_evaluate_with_other_inference_masks_keeps_its_own_measurements(trained,
 
 def test_evaluate_caps_the_threads_of_both_measurements(tmp_path, monkeypatch, capsys):
     """--threads reaches the in-process imitation error (torch's pool, restored after) and each
-    lerobot-eval run; a bad value is refused before anything runs."""
+    lerobot-eval run; a bad value is refused before anything runs; --jobs shares the cores."""
     import torch
 
     from lerobot_graph_transporter.cli import main as cli_main
@@ -303,7 +304,7 @@ def test_evaluate_caps_the_threads_of_both_measurements(tmp_path, monkeypatch, c
         seen["imitation"] = torch.get_num_threads()
         return {obj: {"e_pick": 0.1, "e_place": 0.2, "n_frames": 3} for obj in ("rope", "ring")}
 
-    def fake_run_logged(cmd, log_path, echo, threads=None, label=""):
+    def fake_run_logged(cmd, log_path, echo, threads=None, label="", progress=None):
         seen.setdefault("lerobot-eval", []).append(threads)
         out = Path(next(a for a in cmd if a.startswith("--output_dir=")).split("=", 1)[1])
         out.mkdir(parents=True)
@@ -318,8 +319,23 @@ def test_evaluate_caps_the_threads_of_both_measurements(tmp_path, monkeypatch, c
     assert seen == {"imitation": 1, "lerobot-eval": [1, 1]}
     assert torch.get_num_threads() == before
     assert json.loads((tmp_path / "summary.json").read_text())["threads"] == 1
-    assert cli_main([*args, "--threads=0"]) == 2
-    assert "--threads must be >= 1" in capsys.readouterr().err
+    for bad in ("--threads=0", "--eval-episodes=0"):  # refused as parsed, before any measurement
+        with pytest.raises(SystemExit):
+            cli_main([*args, bad])
+        assert f"argument {bad.split('=')[0]}: must be >= 1, got 0" in capsys.readouterr().err
+    assert seen == {"imitation": 1, "lerobot-eval": [1, 1]}
+    # Without --threads the two objects run side by side sharing the cores (--jobs 2, the
+    # default) or in turn uncapped (--jobs 1); an object already measured takes no share.
+    for jobs, expected in ((2, [max(1, (os.cpu_count() or 1) // 2)] * 2), (1, [None, None])):
+        seen.clear()
+        out = tmp_path / f"jobs_{jobs}"
+        assert cli_main([*args[:-1], f"--output-dir={out}", "--eval-episodes=2", f"--jobs={jobs}"]) == 0
+        assert seen["lerobot-eval"] == expected
+        assert json.loads((out / "summary.json").read_text())["jobs"] == jobs
+    shutil.rmtree(tmp_path / "jobs_2" / "eval" / "ring")
+    seen.clear()
+    assert cli_main([*args[:-1], f"--output-dir={tmp_path / 'jobs_2'}", "--eval-episodes=2"]) == 0
+    assert seen["lerobot-eval"] == [None]
 
 
 def test_logged_runs_get_their_thread_cap_and_label(tmp_path, capsys):
@@ -345,7 +361,7 @@ def test_echoed_training_lines_say_their_exact_step_and_the_time_left(tmp_path, 
     probe = "; ".join(line.format(step) for step in ("2K", "2K", "2K", "3K"))
     schedule = lerobot_runs.TrainingSchedule(first_step=1000, steps=3000, log_freq=500)
     lerobot_runs._run_logged([sys.executable, "-c", probe], tmp_path / "t.log", echo=True, label="graph",
-                             schedule=schedule)
+                             progress=lerobot_runs.training_progress(schedule))
     notes = [line.split("data_s:0.100")[1] for line in capsys.readouterr().out.splitlines()]
     assert notes == [  # none on the first line (start-up); then 1,000 steps left at 1.2 s: 20 min,
         " (step 1500 of 3000)",  # then 10 min; none at the end
@@ -357,6 +373,32 @@ def test_echoed_training_lines_say_their_exact_step_and_the_time_left(tmp_path, 
         " (step 2000 of 3000, about 10 min left)")
     assert lerobot_runs.TrainingSchedule(0, 20000, 100).note(2, "updt_s:1.0") == (
         " (step 200 of 20000, about 5 h 30 min left)")  # 19,800 s
+
+
+def test_echoed_eval_lines_show_the_batch_bar_each_tenth_and_the_finished_bar_once(tmp_path, capsys):
+    """lerobot-eval's tqdm bar is redrawn in place with carriage returns: the echo makes lines of
+    it, one each time another tenth of the batches is done (every batch of 4 here), none for the
+    start, the redraws or tqdm's closing redraw of the finished bar."""
+    frames = [(0, "?", ""), (0, "?", "100.0"), (1, "00:03", "100.0"), (1, "00:03", "100.0"),
+              (2, "00:02", "50.0"), (3, "00:01", "33.3"), (4, "00:00", "50.0"), (4, "00:00", "50.0")]
+    bars = "".join(
+        f"Stepping through eval batches: {25 * d}%|##| {d}/4 [00:0{d}<{left}, 1.00s/it"
+        + (f", running_success_rate={rate}%" if rate else "") + "]\r"
+        for d, left, rate in frames
+    )
+    probe = f"import sys; sys.stdout.write({bars!r}); print('INFO step:1 is not a training line here')"
+    log = tmp_path / "rope.log"
+    lerobot_runs._run_logged([sys.executable, "-c", probe], log, echo=True, label="graph_transporter/rope",
+                             progress=lerobot_runs.eval_progress())
+    prefix = "    [graph_transporter/rope] lerobot-eval: batch"
+    assert capsys.readouterr().out.splitlines() == [
+        f"{prefix} 1 of 4, success so far 100.0 %, 00:01 spent, about 00:03 left",
+        f"{prefix} 2 of 4, success so far 50.0 %, 00:02 spent, about 00:02 left",
+        f"{prefix} 3 of 4, success so far 33.3 %, 00:03 spent, about 00:01 left",
+        f"{prefix} 4 of 4, success so far 50.0 %, 00:04 spent",
+    ]
+    kept = log.read_text().splitlines()[1:]  # after the command line: every frame, one per line
+    assert sum(line.startswith("Stepping through eval batches") for line in kept) == len(frames)
 
 
 def test_side_by_side_trains_every_run_and_raises_a_failure_after_the_rest(trained, tiny_dataset, capsys):

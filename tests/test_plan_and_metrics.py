@@ -3,6 +3,7 @@
 import json
 import math
 import os
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -569,7 +570,7 @@ def test_side_by_side_gives_runs_already_done_no_share_of_the_cores(monkeypatch,
                         lambda train_dir, **k: calls.append((train_dir.name, k)) or train_dir)
     runs = {name: dict(train_dir=tmp_path / name, steps=10) for name in done}
     assert lerobot_runs.train_side_by_side(runs, jobs=2) == {name: tmp_path / name for name in done}
-    assert [("threads" in k) for _, k in calls] == [False, False]  # one job: no cap
+    assert [k.get("threads") for _, k in calls] == [None, None]  # one job: no cap
     done["graph_transporter"] = 0
     calls.clear()
     lerobot_runs.train_side_by_side(runs, jobs=2)
@@ -703,18 +704,24 @@ def test_the_machine_line_of_results_names_the_simulation_build():
     assert line.endswith(f"simulation fingerprint {simulation_fingerprint()}")
 
 
-def test_a_stage_of_runs_side_by_side_counts_its_wall_time_once_as_each_run_ends(monkeypatch, tmp_path):
-    """Two evaluations side by side, ending 5 s and 9 s after the stage began: 9 s in all (not
-    14), written as each ends so an interruption keeps what ended; a run that was already done
-    (nothing ran) adds nothing."""
-    from lerobot_graph_transporter.evaluation import reproduce as reproduce_module
+def test_a_timed_stage_is_on_disk_while_it_runs_and_counts_once_after_an_error(tmp_path):
+    """What a killed run keeps: the stage's time so far is in timings.json before the stage ends
+    (written every ``every`` seconds); a stage that fails still counts; a resumed run adds to it."""
+    from lerobot_graph_transporter.evaluation.reproduce import StageTimes
 
-    clock_times = iter([10.0, 15.0, 19.0])
-    monkeypatch.setattr(reproduce_module.time, "perf_counter", lambda: next(clock_times))
-    times = reproduce_module.StageTimes(tmp_path / "timings.json")
-    clock = reproduce_module.StageClock(times, "lerobot-eval", ["a/rope", "a/ring"])
-    clock.ended("done/rope")
-    clock.ended("a/ring")
-    assert json.loads((tmp_path / "timings.json").read_text()) == {"lerobot-eval": 5.0}
-    clock.ended("a/rope")
-    assert reproduce_module.StageTimes(tmp_path / "timings.json").seconds == {"lerobot-eval": 9.0}
+    path = tmp_path / "timings.json"
+    times = StageTimes(path)
+    times.add("train", 100.0)
+    with times.timing("train", every=0.01):
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and not json.loads(path.read_text())["train"] > 100.0:
+            time.sleep(0.01)
+        during = json.loads(path.read_text())["train"]  # what a kill now would leave
+    after = times.seconds["train"]
+    assert 100.0 < during <= after < 100.0 + 10 + 1
+    with pytest.raises(RuntimeError), StageTimes(path).timing("lerobot-eval", every=60):
+        time.sleep(0.05)
+        raise RuntimeError("a run failed")
+    again = StageTimes(path)
+    assert again.seconds["train"] == after and 0.05 <= again.seconds["lerobot-eval"] < 5
+    assert not list(tmp_path.glob("*.partial"))

@@ -36,26 +36,33 @@ def _cmd_imitation(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from lerobot_graph_transporter.evaluation.checkpoint import ENV_TASKS, held_out_success, imitation_errors
+    from lerobot_graph_transporter.evaluation import lerobot_runs
+    from lerobot_graph_transporter.evaluation.checkpoint import (
+        ENV_TASKS,
+        eval_done,
+        held_out_success,
+        imitation_errors,
+    )
     from lerobot_graph_transporter.evaluation.metrics import wilson_interval
 
-    if args.threads is not None and args.threads < 1:
-        raise ValueError(f"--threads must be >= 1, got {args.threads}")
-    if args.eval_episodes < 1:
-        raise ValueError(f"--eval-episodes must be >= 1, got {args.eval_episodes}")
     # Another inference setting is another measurement: its own cache files, never the checkpoint's.
     overrides = InferenceOverrides.from_args(args)
     suffix = overrides.suffix()
-    common = dict(device=args.device, overrides=overrides, threads=args.threads)
     imitation_cache = args.output_dir / f"imitation_{args.split}{suffix}.json"
     errors = imitation_errors(args.policy_path, args.dataset_root, args.dataset_repo_id, imitation_cache,
-                              split=args.split, **common)
-    measured = {
-        obj: {**errors[obj], **held_out_success(
-            args.policy_path, obj, args.output_dir / f"eval{suffix}" / obj, args.eval_episodes,
-            seed=args.seed, eval_batch_size=args.eval_batch_size, **common)}
-        for obj in ENV_TASKS
+                              split=args.split, device=args.device, overrides=overrides, threads=args.threads)
+    # Both objects' lerobot-eval runs, --jobs at a time (in turn with --jobs 1).
+    outs = {obj: args.output_dir / f"eval{suffix}" / obj for obj in ENV_TASKS}
+    runs = {
+        obj: lerobot_runs.thread_capped(
+            held_out_success, checkpoint=args.policy_path, obj=obj, out=out, eval_episodes=args.eval_episodes,
+            seed=args.seed, eval_batch_size=args.eval_batch_size, device=args.device, overrides=overrides,
+        )
+        for obj, out in outs.items()
     }
+    pending = [obj for obj, out in outs.items() if not eval_done(out)]
+    successes = lerobot_runs.side_by_side(runs, args.jobs, pending, "lerobot-eval", threads=args.threads)
+    measured = {obj: {**errors[obj], **successes[obj]} for obj in ENV_TASKS}
     lines = [
         "| object | e_pick | e_place | success | 95 % CI | tasks | mean actions (successful) |",
         "|---|---|---|---|---|---|---|",
@@ -78,6 +85,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
                 "eval_batch_size": args.eval_batch_size,
                 **asdict(overrides),
                 "threads": args.threads,
+                "jobs": args.jobs,
                 **measured,
             },
             indent=2,
@@ -305,6 +313,17 @@ def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _positive_int(text: str) -> int:
+    """An argparse type: a count, refused before any work starts when it is not >= 1."""
+    try:
+        value = int(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from err
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
 def _train_options(text: str) -> dict:
     """``name=value,...`` -> typed ``GraphTransporterConfig`` values, for ``--train-options``."""
     from lerobot_graph_transporter.evaluation.reproduce import parse_train_options
@@ -358,7 +377,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--policy.path", dest="policy_path", required=True, help="checkpoint folder or Hub id")
     _add_dataset_arguments(p)
     add_inference_arguments(p)
-    p.add_argument("--batch-size", type=int, default=16, help="frames per forward pass")
+    p.add_argument("--batch-size", type=_positive_int, default=16, help="frames per forward pass")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--output", default=None, help="also write the errors as JSON here")
     p.set_defaults(handler=_cmd_imitation)
@@ -378,18 +397,29 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     _add_dataset_arguments(p)
     add_inference_arguments(p)
     p.add_argument("--output-dir", type=Path, required=True, help="where the measurements are kept")
-    p.add_argument("--eval-episodes", type=int, default=100, help="held-out tasks per object")
+    p.add_argument("--eval-episodes", type=_positive_int, default=100, help="held-out tasks per object")
     p.add_argument("--seed", type=int, default=EVAL_SEED, help="seed of the first held-out task")
-    p.add_argument("--eval-batch-size", type=int, default=2, help="envs lerobot-eval runs in parallel")
+    p.add_argument(
+        "--eval-batch-size", type=_positive_int, default=2, help="envs lerobot-eval runs in parallel"
+    )
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument(
         "--threads",
-        type=int,
+        type=_positive_int,
         default=None,
         help=(
-            "CPU threads for torch in both measurements (default: all cores); give each of several "
-            "evaluations run side by side its share, e.g. 1 each for two on 2 cores"
+            "CPU threads for torch in each measurement (default: all cores for the imitation error, "
+            "the cores shared out among the --jobs lerobot-eval runs); give each of several "
+            "evaluations run side by side its share, e.g. --jobs 1 --threads 1 for two on 2 cores"
         ),
+    )
+    p.add_argument(
+        "--jobs",
+        type=_positive_int,
+        default=2,
+        help="lerobot-eval runs at once, one object each, the CPU cores shared out evenly (1: one "
+        "after the other with all cores; two side by side took 9.0 min against 12.1 for 100 tasks "
+        "per object on 2 cores, the same episodes, docs/benchmarks.md section 3)",
     )
     p.set_defaults(handler=_cmd_evaluate)
 

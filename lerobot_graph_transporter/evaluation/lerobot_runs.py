@@ -15,7 +15,6 @@ import sys
 from collections.abc import Callable, Collection, Mapping
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
-from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -66,14 +65,60 @@ class TrainingSchedule:
         return f" (step {step} of {self.steps}{left})"
 
 
+def training_progress(schedule: TrainingSchedule | None = None) -> Callable[[str], str | None]:
+    """What to echo of a lerobot-train log line: its progress lines, from their step on, with the
+    ``schedule``'s note; nothing else (LeRobot's tracebacks of the torchcodec fallback are
+    harmless noise, and a real failure's log tail is raised by ``_run_logged``)."""
+    lines = 0
+
+    def echo(line: str) -> str | None:
+        nonlocal lines
+        if "step:" not in line:
+            return None
+        lines += 1
+        note = schedule.note(lines, line) if schedule else ""
+        return line[line.index("step:") :].rstrip() + note
+
+    return echo
+
+
+_EVAL_BAR = re.compile(r"Stepping through eval batches:.*?(\d+)/(\d+) \[([0-9:]+)<([0-9:?]+)")
+_RUNNING_SUCCESS = re.compile(r"running_success_rate=([0-9.]+)%")
+
+
+def eval_progress(every_percent: int = 10) -> Callable[[str], str | None]:
+    """What to echo of a lerobot-eval log line: its batch bar, as one line each time another
+    ``every_percent`` of the batches is done. tqdm redraws the bar in place, which a log, a pipe
+    or two runs side by side cannot show, so a 100-task evaluation was ten silent minutes."""
+    shown, finished = 0, False
+
+    def echo(line: str) -> str | None:
+        nonlocal shown, finished
+        if finished or not (bar := _EVAL_BAR.search(line)):
+            return None  # tqdm draws the finished bar once more as it closes
+        done, total, spent, left = int(bar[1]), int(bar[2]), bar[3], bar[4]
+        reached = done * 100 // max(total, 1) // every_percent
+        if done == 0 or reached <= shown and done < total:
+            return None
+        shown, finished = reached, done >= total
+        rate = _RUNNING_SUCCESS.search(line)
+        success = f", success so far {rate[1]} %" if rate else ""
+        ending = f", about {left} left" if done < total else ""
+        return f"lerobot-eval: batch {done} of {total}{success}, {spent} spent{ending}"
+
+    return echo
+
+
 def _run_logged(
     cmd: list[str],
     log_path: Path,
     echo: bool,
     threads: int | None = None,
     label: str = "",
-    schedule: TrainingSchedule | None = None,
+    progress: Callable[[str], str | None] | None = None,
 ) -> None:
+    """Run ``cmd`` with its output kept in ``log_path``; when ``echo``, print what ``progress``
+    (default: ``training_progress()``) makes of each line, prefixed by ``label``."""
     log_path.parent.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ)
     env.setdefault("HF_HUB_OFFLINE", "1")
@@ -81,20 +126,16 @@ def _run_logged(
     if threads is not None:  # torch's intra-op pool follows OMP_NUM_THREADS at start-up
         env["OMP_NUM_THREADS"] = env["MKL_NUM_THREADS"] = str(threads)
     prefix = f"[{label}] " if label else ""
+    shown = progress or training_progress()
     with open(log_path, "a") as log:
         log.write("$ " + " ".join(cmd) + "\n")
         log.flush()
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
         assert proc.stdout is not None
-        progress_lines = 0
-        for line in proc.stdout:
+        for line in proc.stdout:  # text mode: tqdm's carriage returns end lines too
             log.write(line)
-            # Progress lines only, from their step on: LeRobot's tracebacks of the torchcodec
-            # fallback are harmless noise, and a real failure's log tail is raised below.
-            if echo and "step:" in line:
-                progress_lines += 1
-                note = schedule.note(progress_lines, line) if schedule else ""
-                print("   ", prefix + line[line.index("step:") :].rstrip() + note, flush=True)
+            if echo and (text := shown(line)) is not None:
+                print("   ", prefix + text, flush=True)
         code = proc.wait()
     if code != 0:
         tail = "".join(log_path.read_text().splitlines(keepends=True)[-30:])
@@ -169,7 +210,7 @@ def train(
             "--wandb.enable=false",
         ]
     _run_logged(cmd, log, echo, threads=threads, label=train_dir.name if threads is not None else "",
-                schedule=TrainingSchedule(first_step=done, steps=steps, log_freq=log_freq))
+                progress=training_progress(TrainingSchedule(first_step=done, steps=steps, log_freq=log_freq)))
     return checkpoint_dir(train_dir)
 
 
@@ -178,29 +219,25 @@ def side_by_side[T](
     jobs: int,
     pending: Collection[str],
     what: str,
-    on_done: Callable[[str], None] | None = None,
+    threads: int | None = None,
 ) -> dict[str, T]:
     """Call each of ``work`` (name -> function of a thread cap), ``jobs`` at a time, the CPU's
     cores shared out evenly among those ``pending`` (the others have nothing left to run and take
-    no share; they are called too, to read what they made).
+    no share; they are called too, to read what they made), or each capped to ``threads`` when
+    it is given.
 
     Why: one small-batch torch process keeps two cores only partly busy, so on a small CPU two
     one-thread runs side by side finish before the same two one after the other (training: 21 %
     sooner on 2 cores, ``scripts/benchmark_train_jobs.py``, docs/benchmarks.md section 3). Every
     run is resumable, so a failure in one stops nothing else; the first failure is raised once all
-    have ended. With one job (or one pending run) each is called in turn with no cap.
-    ``on_done(name)`` is told of each run that ends without error, as it ends."""
+    have ended. With one job (or one pending run) each is called in turn, with no cap unless
+    ``threads`` is given."""
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
     jobs = min(jobs, len(pending))
-    done = on_done or (lambda name: None)
     if jobs <= 1:
-        results = {}
-        for name, call in work.items():
-            results[name] = call(None)
-            done(name)
-        return results
-    threads = max(1, (os.cpu_count() or 1) // jobs)
+        return {name: call(threads) for name, call in work.items()}
+    threads = threads or max(1, (os.cpu_count() or 1) // jobs)
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         futures = {pool.submit(call, threads): name for name, call in work.items()}
         errors: list[BaseException] = []
@@ -208,8 +245,6 @@ def side_by_side[T](
             if (error := future.exception()) is not None:
                 errors.append(error)
                 print(f"    [{futures[future]}] {what} failed: {str(error).splitlines()[0]}", flush=True)
-            else:
-                done(futures[future])
     if errors:
         raise errors[0]
     return {name: future.result() for future, name in futures.items()}
@@ -219,12 +254,14 @@ def train_side_by_side(runs: Mapping[str, Mapping[str, Any]], jobs: int) -> dict
     """``train`` each of ``runs`` (name -> its keyword arguments) through ``side_by_side``; runs
     already trained to their steps take no share of the cores."""
     pending = [name for name, args in runs.items() if trained_steps(args["train_dir"]) < args["steps"]]
-    work = {name: partial(_train_capped, args) for name, args in runs.items()}
+    work = {name: thread_capped(train, **args) for name, args in runs.items()}
     return side_by_side(work, jobs, pending, "training")
 
 
-def _train_capped(args: Mapping[str, Any], threads: int | None) -> Path:
-    return train(**{**args, "threads": threads}) if threads is not None else train(**args)
+def thread_capped[T](call: Callable[..., T], **kwargs: Any) -> Callable[[int | None], T]:
+    """``call(**kwargs, threads=cap)`` as a function of the cap alone, the form ``side_by_side``
+    takes; ``call``'s ``threads=None`` must mean no cap."""
+    return lambda threads: call(**kwargs, threads=threads)
 
 
 def learning_curve(train_log: Path) -> list[dict[str, float]]:
@@ -298,7 +335,8 @@ def evaluate(
             f"--output_dir={eval_dir}",
             *(f"--policy.{name}={value}" for name, value in (policy_overrides or {}).items()),
         ]
-        _run_logged(cmd, eval_dir.with_name(eval_dir.name + ".log"), echo, threads=threads)
+        _run_logged(cmd, eval_dir.with_name(eval_dir.name + ".log"), echo, threads=threads,
+                    label=f"{eval_dir.parent.name}/{eval_dir.name}", progress=eval_progress())
     return summarize_eval(json.loads(info_path.read_text()))
 
 

@@ -16,16 +16,18 @@ Steps (each skipped when its output exists, so an interrupted run resumes):
 from __future__ import annotations
 
 import json
+import os
 import platform
 import subprocess
 import sys
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Iterator
+from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
 
-from lerobot_graph_transporter.demonstrations.generate import episodes_of, generate
+from lerobot_graph_transporter.demonstrations.generate import SIDECAR, episodes_of, generate
 from lerobot_graph_transporter.demonstrations.plan import GenerationPlan
 from lerobot_graph_transporter.evaluation import figures, lerobot_runs
 from lerobot_graph_transporter.evaluation.checkpoint import (
@@ -223,36 +225,54 @@ class StageTimes:
     def __init__(self, path: Path) -> None:
         self.path = path
         self.seconds: dict[str, float] = json.loads(path.read_text()) if path.exists() else {}
+        self._lock = threading.Lock()
 
     def add(self, stage: str, seconds: float) -> None:
-        self.seconds[stage] = self.seconds.get(stage, 0.0) + seconds
-        self.path.write_text(json.dumps(self.seconds, indent=2))
+        with self._lock:
+            self.seconds[stage] = self.seconds.get(stage, 0.0) + seconds
+            self._write()
+
+    @contextmanager
+    def timing(self, stage: str, every: float = 30.0) -> Iterator[None]:
+        """Counts the block's wall time to ``stage``, written every ``every`` seconds while it runs
+        and once more as it ends (error or not): a run killed mid-stage (a lost session, a
+        reboot) keeps all but the last ``every`` seconds, where one written at the end kept
+        nothing of its interrupted parts (half of a 214-minute training, twenty-fourth session).
+        Runs side by side within the block count once: it is the stage's wall time."""
+        start = time.perf_counter()
+        with self._lock:
+            before = self.seconds.get(stage, 0.0)
+
+        def record() -> None:
+            with self._lock:
+                self.seconds[stage] = before + time.perf_counter() - start
+                self._write()
+
+        stop = threading.Event()
+
+        def tick() -> None:
+            while not stop.wait(every):
+                record()
+
+        ticker = threading.Thread(target=tick, name=f"timing {stage}", daemon=True)
+        ticker.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            ticker.join()
+            record()
+
+    def _write(self) -> None:
+        # Whole or not at all: a kill mid-write must not leave a file the resumed run cannot read.
+        partial = self.path.with_name(self.path.name + ".partial")
+        partial.write_text(json.dumps(self.seconds, indent=2))
+        os.replace(partial, self.path)
 
     def summary(self) -> str:
         total = sum(self.seconds.values())
         parts = ", ".join(f"{k} {v / 60:.1f} min" for k, v in self.seconds.items())
         return f"{total / 60:.1f} min in all ({parts})"
-
-
-class StageClock:
-    """A stage of runs side by side: its wall time, added to ``times`` as each of its ``pending``
-    runs ends, so that an interruption loses only the time of the runs under way (as with one run
-    at a time) and no time is counted twice."""
-
-    def __init__(self, times: StageTimes, stage: str, pending: list[str]) -> None:
-        self.times, self.stage, self.pending = times, stage, set(pending)
-        self.mark = time.perf_counter()
-
-    def ended(self, name: str) -> None:
-        if name in self.pending:
-            now = time.perf_counter()
-            self.times.add(self.stage, now - self.mark)
-            self.mark = now
-
-
-def _held_out_job(**kwargs: Any) -> Callable[[int | None], dict]:
-    """``held_out_success`` with these arguments, as a function of its thread cap (``side_by_side``)."""
-    return lambda threads: held_out_success(**kwargs, threads=threads)
 
 
 def reproduce(
@@ -294,10 +314,8 @@ def reproduce(
     times = StageTimes(output_dir / "timings.json")
     print(f"[1/4] demonstrations: {preset.tasks_per_object} tasks per object -> {root}", flush=True)
     plan = GenerationPlan(tasks_per_object=preset.tasks_per_object, seed=preset.seed)
-    t0 = time.perf_counter()
-    report = generate(root, repo_id, plan, workers=preset.workers, progress=progress)
-    if not report.already_complete:
-        times.add("generate", time.perf_counter() - t0)
+    with times.timing("generate") if not (root / SIDECAR).exists() else nullcontext():
+        report = generate(root, repo_id, plan, workers=preset.workers, progress=progress)
     print(report.summary(), flush=True)
     train_episodes = episodes_of(root, "train")
 
@@ -308,22 +326,18 @@ def reproduce(
     if "graph_transporter" in models:
         print(f"[2/4] keypoint detector: {preset.detector_steps} steps alone", flush=True)
         detector_file = output_dir / "detector" / "detector.safetensors"
-        already = detector_file.exists()
-        t0 = time.perf_counter()
-        detector_report = pretrain_detector(
-            root,
-            repo_id,
-            detector_file,
-            DetectorTraining(steps=preset.detector_steps, seed=preset.seed),
-            progress=progress,
-        )
-        if not already:
-            times.add("pretrain detector", time.perf_counter() - t0)
+        with times.timing("pretrain detector") if not detector_file.exists() else nullcontext():
+            detector_report = pretrain_detector(
+                root,
+                repo_id,
+                detector_file,
+                DetectorTraining(steps=preset.detector_steps, seed=preset.seed),
+                progress=progress,
+            )
         model_args["graph_transporter"] += detector_report["policy_flags"]
     together = f", {min(preset.train_jobs, len(models))} at a time" if preset.train_jobs > 1 else ""
     print(f"[2/4] training {', '.join(models)}: {preset.steps} steps, batch {preset.batch_size}{together}",
           flush=True)
-    t0 = time.perf_counter()
     pending = [m for m in models if lerobot_runs.trained_steps(output_dir / "train" / m) < preset.steps]
     runs = {
         model: dict(
@@ -342,9 +356,8 @@ def reproduce(
         )
         for model in models
     }
-    checkpoints.update(lerobot_runs.train_side_by_side(runs, jobs=preset.train_jobs))
-    if pending:
-        times.add(f"train {' + '.join(pending)}", time.perf_counter() - t0)
+    with times.timing(f"train {' + '.join(pending)}") if pending else nullcontext():
+        checkpoints.update(lerobot_runs.train_side_by_side(runs, jobs=preset.train_jobs))
     # (results key, checkpoint, overrides, stage label): every trained model as trained, the
     # Graph-Transporter once per extra mask setting, then each of those rows once per test-time
     # augmentation, then the ``rows`` rows as given, each kept under its own key and folders; the
@@ -386,7 +399,8 @@ def reproduce(
         ours[key] = {obj: dict(values) for obj, values in errors.items()}
     for stage in dict.fromkeys(stage for *_, stage in evaluations):
         work = {
-            f"{key}/{obj}": _held_out_job(
+            f"{key}/{obj}": lerobot_runs.thread_capped(
+                held_out_success,
                 checkpoint=checkpoint,
                 obj=obj,
                 out=output_dir / "eval" / key / obj,
@@ -406,9 +420,8 @@ def reproduce(
             together = f", {min(preset.eval_jobs, len(pending))} at a time" if preset.eval_jobs > 1 else ""
             print(f"[3/4] lerobot-eval on {preset.eval_episodes} held-out tasks per object: "
                   f"{len(pending)} runs{together} ({', '.join(pending)})", flush=True)
-        clock = StageClock(times, "lerobot-eval" + stage, pending)
-        measured = lerobot_runs.side_by_side(work, preset.eval_jobs, pending, "lerobot-eval",
-                                             on_done=clock.ended)
+        with times.timing("lerobot-eval" + stage) if pending else nullcontext():
+            measured = lerobot_runs.side_by_side(work, preset.eval_jobs, pending, "lerobot-eval")
         for name, summary in measured.items():
             key, obj = name.split("/")
             ours[key].setdefault(obj, {}).update(summary)
