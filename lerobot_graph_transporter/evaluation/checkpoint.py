@@ -9,8 +9,7 @@ cached on disk, so an interrupted evaluation resumes where it stopped.
 from __future__ import annotations
 
 import json
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -56,7 +55,6 @@ def imitation_errors(
     split: str = "test",
     device: str = "cpu",
     progress: bool = True,
-    spent: Callable[[str, float], None] | None = None,
     overrides: InferenceOverrides | None = None,
     threads: int | None = None,
 ) -> dict[str, dict]:
@@ -65,15 +63,12 @@ def imitation_errors(
     if cache.exists():
         return json.loads(cache.read_text())
     print(f"imitation error of {checkpoint} on the {split} split", flush=True)
-    t0 = time.perf_counter()
     with _torch_threads(threads):
         errors = evaluate_imitation(
             checkpoint, dataset_root, repo_id, split, device=device, progress=progress, overrides=overrides
         )
     cache.parent.mkdir(parents=True, exist_ok=True)
     cache.write_text(json.dumps(errors, indent=2))
-    if spent:
-        spent("imitation", time.perf_counter() - t0)
     return errors
 
 

@@ -386,16 +386,11 @@ def reproduce(
     for key, checkpoint, overrides, stage in evaluations:
         setting = f" with {overrides.describe()}" if overrides.given() else ""
         print(f"[3/4] {key}: imitation error on the test split{setting}", flush=True)
-        errors = imitation_errors(
-            checkpoint,
-            root,
-            repo_id,
-            output_dir / "imitation" / f"{key}.json",
-            device=device,
-            progress=progress,
-            spent=lambda part, seconds, stage=stage: times.add(part + stage, seconds),
-            overrides=overrides,
-        )
+        cache = output_dir / "imitation" / f"{key}.json"
+        with times.timing("imitation" + stage) if not cache.exists() else nullcontext():
+            errors = imitation_errors(
+                checkpoint, root, repo_id, cache, device=device, progress=progress, overrides=overrides
+            )
         ours[key] = {obj: dict(values) for obj, values in errors.items()}
     for stage in dict.fromkeys(stage for *_, stage in evaluations):
         work = {
