@@ -724,4 +724,7 @@ def test_a_timed_stage_is_on_disk_while_it_runs_and_counts_once_after_an_error(t
         raise RuntimeError("a run failed")
     again = StageTimes(path)
     assert again.seconds["train"] == after and 0.05 <= again.seconds["lerobot-eval"] < 5
+    with again.timing("generate", work_left=False):  # only reads what an earlier run made
+        time.sleep(0.05)
+    assert "generate" not in StageTimes(path).seconds
     assert not list(tmp_path.glob("*.partial"))

@@ -23,7 +23,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager, nullcontext
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -233,12 +233,17 @@ class StageTimes:
             self._write()
 
     @contextmanager
-    def timing(self, stage: str, every: float = 30.0) -> Iterator[None]:
+    def timing(self, stage: str, every: float = 30.0, work_left: bool = True) -> Iterator[None]:
         """Counts the block's wall time to ``stage``, written every ``every`` seconds while it runs
         and once more as it ends (error or not): a run killed mid-stage (a lost session, a
         reboot) keeps all but the last ``every`` seconds, where one written at the end kept
         nothing of its interrupted parts (half of a 214-minute training, twenty-fourth session).
-        Runs side by side within the block count once: it is the stage's wall time."""
+        Runs side by side within the block count once: it is the stage's wall time. With
+        ``work_left=False`` (the stage's outputs are there already, the block only reads them)
+        nothing is counted."""
+        if not work_left:
+            yield
+            return
         start = time.perf_counter()
         with self._lock:
             before = self.seconds.get(stage, 0.0)
@@ -314,7 +319,7 @@ def reproduce(
     times = StageTimes(output_dir / "timings.json")
     print(f"[1/4] demonstrations: {preset.tasks_per_object} tasks per object -> {root}", flush=True)
     plan = GenerationPlan(tasks_per_object=preset.tasks_per_object, seed=preset.seed)
-    with times.timing("generate") if not (root / SIDECAR).exists() else nullcontext():
+    with times.timing("generate", work_left=not (root / SIDECAR).exists()):
         report = generate(root, repo_id, plan, workers=preset.workers, progress=progress)
     print(report.summary(), flush=True)
     train_episodes = episodes_of(root, "train")
@@ -326,7 +331,7 @@ def reproduce(
     if "graph_transporter" in models:
         print(f"[2/4] keypoint detector: {preset.detector_steps} steps alone", flush=True)
         detector_file = output_dir / "detector" / "detector.safetensors"
-        with times.timing("pretrain detector") if not detector_file.exists() else nullcontext():
+        with times.timing("pretrain detector", work_left=not detector_file.exists()):
             detector_report = pretrain_detector(
                 root,
                 repo_id,
@@ -356,7 +361,7 @@ def reproduce(
         )
         for model in models
     }
-    with times.timing(f"train {' + '.join(pending)}") if pending else nullcontext():
+    with times.timing(f"train {' + '.join(pending)}", work_left=bool(pending)):
         checkpoints.update(lerobot_runs.train_side_by_side(runs, jobs=preset.train_jobs))
     # (results key, checkpoint, overrides, stage label): every trained model as trained, the
     # Graph-Transporter once per extra mask setting, then each of those rows once per test-time
@@ -387,7 +392,7 @@ def reproduce(
         setting = f" with {overrides.describe()}" if overrides.given() else ""
         print(f"[3/4] {key}: imitation error on the test split{setting}", flush=True)
         cache = output_dir / "imitation" / f"{key}.json"
-        with times.timing("imitation" + stage) if not cache.exists() else nullcontext():
+        with times.timing("imitation" + stage, work_left=not cache.exists()):
             errors = imitation_errors(
                 checkpoint, root, repo_id, cache, device=device, progress=progress, overrides=overrides
             )
@@ -415,7 +420,7 @@ def reproduce(
             together = f", {min(preset.eval_jobs, len(pending))} at a time" if preset.eval_jobs > 1 else ""
             print(f"[3/4] lerobot-eval on {preset.eval_episodes} held-out tasks per object: "
                   f"{len(pending)} runs{together} ({', '.join(pending)})", flush=True)
-        with times.timing("lerobot-eval" + stage) if pending else nullcontext():
+        with times.timing("lerobot-eval" + stage, work_left=bool(pending)):
             measured = lerobot_runs.side_by_side(work, preset.eval_jobs, pending, "lerobot-eval")
         for name, summary in measured.items():
             key, obj = name.split("/")
