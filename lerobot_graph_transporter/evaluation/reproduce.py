@@ -244,14 +244,13 @@ class StageTimes:
         if not work_left:
             yield
             return
-        start = time.perf_counter()
-        with self._lock:
-            before = self.seconds.get(stage, 0.0)
+        mark = time.perf_counter()
 
-        def record() -> None:
-            with self._lock:
-                self.seconds[stage] = before + time.perf_counter() - start
-                self._write()
+        def record() -> None:  # the ticker's, then (once it has stopped) the block's end
+            nonlocal mark
+            now = time.perf_counter()
+            self.add(stage, now - mark)
+            mark = now
 
         stop = threading.Event()
 
