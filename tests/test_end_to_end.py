@@ -338,6 +338,42 @@ def test_evaluate_caps_the_threads_of_both_measurements(tmp_path, monkeypatch, c
     assert seen["lerobot-eval"] == [None]
 
 
+def test_evaluate_without_imitation_measures_success_alone(tmp_path, monkeypatch, capsys):
+    """--no-imitation never computes the imitation error: the summary has success, no e_pick."""
+    from lerobot_graph_transporter.cli import main as cli_main
+    from lerobot_graph_transporter.evaluation import checkpoint as checkpoint_module
+
+    calls = []
+
+    def fake_imitation(*args, **kwargs):
+        calls.append(kwargs)
+        return {obj: {"e_pick": 0.1, "e_place": 0.2, "n_frames": 3} for obj in ("rope", "ring")}
+
+    def fake_run_logged(cmd, log_path, echo, threads=None, label="", progress=None):
+        out = Path(next(a for a in cmd if a.startswith("--output_dir=")).split("=", 1)[1])
+        evaluated.append(out.name)
+        out.mkdir(parents=True)
+        metrics = {"successes": [True, False], "sum_rewards": [-3.0, -20.0]}
+        (out / "eval_info.json").write_text(json.dumps({"per_task": [{"metrics": metrics}]}))
+
+    evaluated = []
+    monkeypatch.setattr(checkpoint_module, "evaluate_imitation", fake_imitation)
+    monkeypatch.setattr(lerobot_runs, "_run_logged", fake_run_logged)
+    args = ["evaluate", "--policy.path=ckpt", f"--output-dir={tmp_path}", "--eval-episodes=2"]
+    assert cli_main(args) == 2  # the imitation error needs a dataset
+    assert "--dataset.root is required" in capsys.readouterr().err
+    assert cli_main([*args, "--no-imitation"]) == 0
+    assert calls == []
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    for obj in ("rope", "ring"):
+        assert summary[obj]["successes"] == 1 and "e_pick" not in summary[obj]
+    assert "| rope | n/a | n/a | 50 % |" in capsys.readouterr().out
+    # the same folder without the flag adds the errors and reuses the episodes
+    assert cli_main([*args, "--dataset.root=data"]) == 0
+    assert len(calls) == 1 and sorted(evaluated) == ["ring", "rope"]
+    assert json.loads((tmp_path / "summary.json").read_text())["ring"]["e_place"] == 0.2
+
+
 def test_logged_runs_get_their_thread_cap_and_label(tmp_path, capsys):
     """The cap reaches the child's environment (torch reads it at start-up), echoed lines carry
     the run's name so that side-by-side logs stay readable, and long metric lines are echoed whole."""

@@ -49,8 +49,14 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     overrides = InferenceOverrides.from_args(args)
     suffix = overrides.suffix()
     imitation_cache = args.output_dir / f"imitation_{args.split}{suffix}.json"
-    errors = imitation_errors(args.policy_path, args.dataset_root, args.dataset_repo_id, imitation_cache,
-                              split=args.split, device=args.device, overrides=overrides, threads=args.threads)
+    if args.no_imitation:  # success alone: the summary has no e_pick / e_place
+        errors: dict = {obj: {} for obj in ENV_TASKS}
+    elif args.dataset_root is None:
+        raise ValueError("--dataset.root is required for the imitation error (--no-imitation: success only)")
+    else:
+        errors = imitation_errors(args.policy_path, args.dataset_root, args.dataset_repo_id, imitation_cache,
+                                  split=args.split, device=args.device, overrides=overrides,
+                                  threads=args.threads)
     # Both objects' lerobot-eval runs, --jobs at a time (in turn with --jobs 1).
     outs = {obj: args.output_dir / f"eval{suffix}" / obj for obj in ENV_TASKS}
     runs = {
@@ -70,8 +76,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     for obj, m in measured.items():
         lo, hi = wilson_interval(m["successes"], m["n_tasks"])
         actions = m["mean_actions_successful"]
+        pick, place = (f"{m[k]:.3f}" if k in m else "n/a" for k in ("e_pick", "e_place"))
         lines.append(
-            f"| {obj} | {m['e_pick']:.3f} | {m['e_place']:.3f} | {100 * m['success_rate']:.0f} % | "
+            f"| {obj} | {pick} | {place} | {100 * m['success_rate']:.0f} % | "
             f"{100 * lo:.0f}-{100 * hi:.0f} % | {m['n_tasks']} | "
             + (f"{actions:.1f} |" if actions is not None else "n/a |")
         )
@@ -350,14 +357,16 @@ def _override_row(text: str) -> tuple:
         raise argparse.ArgumentTypeError(str(err)) from err
 
 
-def _add_dataset_arguments(p: argparse.ArgumentParser) -> None:
-    """The dataset whose split the imitation error is measured on (imitation and evaluate)."""
+def _add_dataset_arguments(p: argparse.ArgumentParser, required: bool = True) -> None:
+    """The dataset whose split the imitation error is measured on (imitation and evaluate;
+    ``required=False`` where the command checks it, evaluate's --no-imitation needing none)."""
     p.add_argument(
         "--dataset.root",
         dest="dataset_root",
         type=Path,
-        required=True,
-        help="dataset folder written by `graph-transporter generate`",
+        required=required,
+        help="dataset folder written by `graph-transporter generate`"
+        + ("" if required else " (required unless --no-imitation)"),
     )
     p.add_argument(
         "--dataset.repo_id",
@@ -390,17 +399,24 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         description=(
             "e_pick / e_place on a dataset split, then lerobot-eval on Rope-v0 and RopeRing-v0 over the "
             "same held-out tasks reproduce uses (seeds from --seed on). Each part is kept in --output-dir "
-            "and reused, so an interrupted evaluation resumes; summary.json holds every number."
+            "and reused, so an interrupted evaluation resumes; summary.json holds every number "
+            "(--no-imitation: success alone)."
         ),
     )
     p.add_argument("--policy.path", dest="policy_path", type=Path, required=True, help="checkpoint folder")
-    _add_dataset_arguments(p)
+    _add_dataset_arguments(p, required=False)
     add_inference_arguments(p)
     p.add_argument("--output-dir", type=Path, required=True, help="where the measurements are kept")
     p.add_argument("--eval-episodes", type=_positive_int, default=100, help="held-out tasks per object")
     p.add_argument("--seed", type=int, default=EVAL_SEED, help="seed of the first held-out task")
     p.add_argument(
         "--eval-batch-size", type=_positive_int, default=2, help="envs lerobot-eval runs in parallel"
+    )
+    p.add_argument(
+        "--no-imitation",
+        action="store_true",
+        help="success only: skip the imitation error (minutes on the test split; 8 times that with "
+        "test-time augmentation), so summary.json has no e_pick / e_place and the table shows n/a",
     )
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument(
