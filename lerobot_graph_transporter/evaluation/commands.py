@@ -9,7 +9,7 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
-from lerobot_graph_transporter.evaluation.results import NOTES_FILE
+from lerobot_graph_transporter.evaluation.results import NOTES_FILE, cell
 from lerobot_graph_transporter.inference_overrides import InferenceOverrides, add_inference_arguments
 
 DEFAULT_OUTPUT = {"demo": Path("outputs/demo"), "paper": Path("outputs/reproduce")}
@@ -76,9 +76,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     for obj, m in measured.items():
         lo, hi = wilson_interval(m["successes"], m["n_tasks"])
         actions = m["mean_actions_successful"]
-        pick, place = (f"{m[k]:.3f}" if k in m else "n/a" for k in ("e_pick", "e_place"))
         lines.append(
-            f"| {obj} | {pick} | {place} | {100 * m['success_rate']:.0f} % | "
+            f"| {obj} | {cell(m.get('e_pick'))} | {cell(m.get('e_place'))} | "
+            f"{cell(m['success_rate'], pct=True)} | "
             f"{100 * lo:.0f}-{100 * hi:.0f} % | {m['n_tasks']} | "
             + (f"{actions:.1f} |" if actions is not None else "n/a |")
         )

@@ -115,7 +115,8 @@ def results_json(ours: dict) -> dict:
     return out
 
 
-def _fmt(x: float | None, pct: bool = False) -> str:
+def cell(x: float | None, pct: bool = False) -> str:
+    """A table cell: an error to 3 decimals or a rate in whole percent; n/a where not measured."""
     if x is None:
         return "n/a"
     return f"{100 * x:.0f} %" if pct else f"{x:.3f}"
@@ -154,14 +155,14 @@ def results_markdown(ours: dict, context: dict) -> str:
     for model in row_order(res):
         p, title = PAPER.get(model, _NO_ROW), titles.get(model, model)
         lines.append(
-            f"| {title} | paper | {_fmt(p['rope']['e_pick'])} | {_fmt(p['rope']['e_place'])} | "
-            f"{_fmt(p['ring']['e_pick'])} | {_fmt(p['ring']['e_place'])} |"
+            f"| {title} | paper | {cell(p['rope']['e_pick'])} | {cell(p['rope']['e_place'])} | "
+            f"{cell(p['ring']['e_pick'])} | {cell(p['ring']['e_place'])} |"
         )
         o = res[model]
         lines.append(
-            f"| {title} | ours | {_fmt(o.get('rope', {}).get('e_pick'))} | "
-            f"{_fmt(o.get('rope', {}).get('e_place'))} | {_fmt(o.get('ring', {}).get('e_pick'))} | "
-            f"{_fmt(o.get('ring', {}).get('e_place'))} |"
+            f"| {title} | ours | {cell(o.get('rope', {}).get('e_pick'))} | "
+            f"{cell(o.get('rope', {}).get('e_place'))} | {cell(o.get('ring', {}).get('e_pick'))} | "
+            f"{cell(o.get('ring', {}).get('e_place'))} |"
         )
     lines += [
         "",
@@ -177,9 +178,9 @@ def results_markdown(ours: dict, context: dict) -> str:
                 continue
             lo, hi = o["success_ci95"]
             mean_actions = o.get("mean_actions_successful")
-            paper = _fmt(PAPER.get(model, _NO_ROW)[obj]["success_rate"], True)
+            paper = cell(PAPER.get(model, _NO_ROW)[obj]["success_rate"], True)
             lines.append(
-                f"| {titles.get(model, model)} | {obj} | {paper} | {_fmt(o['success_rate'], True)} | "
+                f"| {titles.get(model, model)} | {obj} | {paper} | {cell(o['success_rate'], True)} | "
                 f"{100 * lo:.0f}-{100 * hi:.0f} % | {o['n_tasks']} | "
                 + (f"{mean_actions:.1f} |" if mean_actions is not None else "n/a |")
             )
