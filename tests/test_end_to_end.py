@@ -352,6 +352,7 @@ def test_evaluate_without_imitation_measures_success_alone(tmp_path, monkeypatch
     def fake_run_logged(cmd, log_path, echo, threads=None, label="", progress=None):
         out = Path(next(a for a in cmd if a.startswith("--output_dir=")).split("=", 1)[1])
         evaluated.append(out.name)
+        assert label == out.name  # the echoed lines say which object, not the long folder pair
         out.mkdir(parents=True)
         metrics = {"successes": [True, False], "sum_rewards": [-3.0, -20.0]}
         (out / "eval_info.json").write_text(json.dumps({"per_task": [{"metrics": metrics}]}))
@@ -372,6 +373,12 @@ def test_evaluate_without_imitation_measures_success_alone(tmp_path, monkeypatch
     assert cli_main([*args, "--dataset.root=data"]) == 0
     assert len(calls) == 1 and sorted(evaluated) == ["ring", "rope"]
     assert json.loads((tmp_path / "summary.json").read_text())["ring"]["e_place"] == 0.2
+    # and a later --no-imitation run keeps the errors measured, without measuring them again
+    capsys.readouterr()
+    assert cli_main([*args, "--no-imitation"]) == 0
+    assert len(calls) == 1
+    assert json.loads((tmp_path / "summary.json").read_text())["ring"]["e_place"] == 0.2
+    assert "| rope | 0.100 | 0.200 | 50 % |" in capsys.readouterr().out
 
 
 def test_logged_runs_get_their_thread_cap_and_label(tmp_path, capsys):

@@ -83,10 +83,11 @@ def held_out_success(
     progress: bool = True,
     overrides: InferenceOverrides | None = None,
     threads: int | None = None,
+    label: str | None = None,
 ) -> dict:
     """``lerobot-eval`` of one object on ``eval_episodes`` held-out tasks from ``seed``, in the
     folder ``out`` (reused when it holds lerobot-eval's result), with the simulation fingerprint
-    of the install that ran it kept beside it."""
+    of the install that ran it kept beside it; ``label``: ``lerobot_runs.evaluate``'s."""
     if eval_episodes < 1:
         raise ValueError(f"eval_episodes must be >= 1, got {eval_episodes}")
     task = ENV_TASKS[obj]
@@ -104,6 +105,7 @@ def held_out_success(
         echo=progress,
         policy_overrides=(overrides or InferenceOverrides()).given() or None,
         threads=threads,
+        label=label,
     )
     if summary["n_tasks"] != eval_episodes:
         raise ValueError(

@@ -49,8 +49,12 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     overrides = InferenceOverrides.from_args(args)
     suffix = overrides.suffix()
     imitation_cache = args.output_dir / f"imitation_{args.split}{suffix}.json"
-    if args.no_imitation:  # success alone: the summary has no e_pick / e_place
-        errors: dict = {obj: {} for obj in ENV_TASKS}
+    if args.no_imitation:  # success alone; errors an earlier run of this folder measured are kept
+        errors: dict = (
+            json.loads(imitation_cache.read_text())
+            if imitation_cache.exists()
+            else {obj: {} for obj in ENV_TASKS}
+        )
     elif args.dataset_root is None:
         raise ValueError("--dataset.root is required for the imitation error (--no-imitation: success only)")
     else:
@@ -63,6 +67,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         obj: lerobot_runs.thread_capped(
             held_out_success, checkpoint=args.policy_path, obj=obj, out=out, eval_episodes=args.eval_episodes,
             seed=args.seed, eval_batch_size=args.eval_batch_size, device=args.device, overrides=overrides,
+            label=obj,  # one checkpoint here: the object tells the two runs' echoed lines apart
         )
         for obj, out in outs.items()
     }
@@ -416,7 +421,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "--no-imitation",
         action="store_true",
         help="success only: skip the imitation error (minutes on the test split; 8 times that with "
-        "test-time augmentation), so summary.json has no e_pick / e_place and the table shows n/a",
+        "test-time augmentation), so summary.json has no e_pick / e_place and the table shows n/a, "
+        "unless an earlier run in the same folder measured them (then they are kept)",
     )
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument(

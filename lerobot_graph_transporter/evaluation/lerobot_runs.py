@@ -313,11 +313,13 @@ def evaluate(
     echo: bool = True,
     policy_overrides: dict[str, str] | None = None,
     threads: int | None = None,
+    label: str | None = None,
 ) -> dict:
     """Success rate over ``n_episodes`` held-out tasks with ``lerobot-eval`` (skipped if done).
 
     ``policy_overrides`` are passed as ``--policy.<name>=<value>`` on top of the checkpoint's config;
-    ``threads`` caps the run's CPU threads (default: torch's, all cores).
+    ``threads`` caps the run's CPU threads (default: torch's, all cores); ``label`` prefixes the
+    echoed progress lines (default: the folder and its parent, e.g. ``graph_transporter/rope``).
     """
     info_path = eval_dir / "eval_info.json"
     if not info_path.exists():
@@ -336,7 +338,7 @@ def evaluate(
             *(f"--policy.{name}={value}" for name, value in (policy_overrides or {}).items()),
         ]
         _run_logged(cmd, eval_dir.with_name(eval_dir.name + ".log"), echo, threads=threads,
-                    label=f"{eval_dir.parent.name}/{eval_dir.name}", progress=eval_progress())
+                    label=label or f"{eval_dir.parent.name}/{eval_dir.name}", progress=eval_progress())
     return summarize_eval(json.loads(info_path.read_text()))
 
 
