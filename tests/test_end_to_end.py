@@ -290,6 +290,14 @@ def test_evaluate_with_other_inference_masks_keeps_its_own_measurements(trained,
     assert "'pick_prior': 'chain'" in log and "'chain_links': 'on_object'" in log
 
 
+def _checkpoint_files(folder: Path) -> Path:
+    """The two files evaluate checks for before it starts (the measurements are faked)."""
+    folder.mkdir(parents=True)
+    (folder / "config.json").write_text(json.dumps({"type": "graph_transporter"}))
+    (folder / "model.safetensors").write_bytes(b"")
+    return folder
+
+
 def test_evaluate_caps_the_threads_of_both_measurements(tmp_path, monkeypatch, capsys):
     """--threads reaches the in-process imitation error (torch's pool, restored after) and each
     lerobot-eval run; a bad value is refused before anything runs; --jobs shares the cores."""
@@ -314,7 +322,8 @@ def test_evaluate_caps_the_threads_of_both_measurements(tmp_path, monkeypatch, c
     monkeypatch.setattr(checkpoint_module, "evaluate_imitation", fake_imitation)
     monkeypatch.setattr(lerobot_runs, "_run_logged", fake_run_logged)
     before = torch.get_num_threads()
-    args = ["evaluate", "--policy.path=ckpt", "--dataset.root=data", f"--output-dir={tmp_path}"]
+    ckpt = _checkpoint_files(tmp_path / "ckpt")
+    args = ["evaluate", f"--policy.path={ckpt}", "--dataset.root=data", f"--output-dir={tmp_path}"]
     assert cli_main([*args, "--eval-episodes=2", "--threads=1"]) == 0
     assert seen == {"imitation": 1, "lerobot-eval": [1, 1]}
     assert torch.get_num_threads() == before
@@ -360,7 +369,10 @@ def test_evaluate_without_imitation_measures_success_alone(tmp_path, monkeypatch
     evaluated = []
     monkeypatch.setattr(checkpoint_module, "evaluate_imitation", fake_imitation)
     monkeypatch.setattr(lerobot_runs, "_run_logged", fake_run_logged)
-    args = ["evaluate", "--policy.path=ckpt", f"--output-dir={tmp_path}", "--eval-episodes=2"]
+    args = ["evaluate", f"--policy.path={tmp_path / 'ckpt'}", f"--output-dir={tmp_path}", "--eval-episodes=2"]
+    assert cli_main([*args, "--no-imitation"]) == 2  # no checkpoint: refused before lerobot-eval
+    assert "no checkpoint at" in capsys.readouterr().err and evaluated == []
+    _checkpoint_files(tmp_path / "ckpt")
     assert cli_main(args) == 2  # the imitation error needs a dataset
     assert "--dataset.root is required" in capsys.readouterr().err
     assert cli_main([*args, "--no-imitation"]) == 0

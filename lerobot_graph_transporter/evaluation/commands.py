@@ -44,7 +44,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         imitation_errors,
     )
     from lerobot_graph_transporter.evaluation.metrics import wilson_interval
+    from lerobot_graph_transporter.hub import check_local_checkpoint
 
+    # Before any child lerobot-eval, whose draccus traceback would say less (--no-imitation loads
+    # nothing here first).
+    check_local_checkpoint(args.policy_path)
     # Another inference setting is another measurement: its own cache files, never the checkpoint's.
     overrides = InferenceOverrides.from_args(args)
     suffix = overrides.suffix()
