@@ -9,6 +9,7 @@ from lerobot.configs.types import FeatureType
 from lerobot.optim import AdamConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 
+from lerobot_graph_transporter.config_errors import reported
 from lerobot_graph_transporter.model.chain import CHAIN_LINKS
 from lerobot_graph_transporter.model.symmetry import SYMMETRIES
 
@@ -196,6 +197,10 @@ class GraphTransporterConfig(PreTrainedConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        with reported("GraphTransporterConfig"):  # draccus would drop the reason
+            self._validate()
+
+    def _validate(self) -> None:
         if self.keypoint_source not in KEYPOINT_SOURCES:
             raise ValueError(
                 f"keypoint_source must be one of {KEYPOINT_SOURCES}, got {self.keypoint_source!r}"

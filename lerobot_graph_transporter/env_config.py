@@ -11,6 +11,8 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.envs.utils import FreezeAfterEpisodeEnd
 
+from lerobot_graph_transporter.config_errors import reported
+
 TASKS = ("Rope-v0", "RopeRing-v0")
 
 
@@ -45,10 +47,11 @@ class DeformableEnvConfig(EnvConfig):
     )
 
     def __post_init__(self) -> None:
-        if self.task not in TASKS:
-            raise ValueError(f"--env.task must be one of {TASKS}, got {self.task!r}")
-        if self.episode_length < 1:
-            raise ValueError(f"--env.episode_length must be >= 1, got {self.episode_length}")
+        with reported("DeformableEnvConfig"):  # draccus would drop the reason
+            if self.task not in TASKS:
+                raise ValueError(f"--env.task must be one of {TASKS}, got {self.task!r}")
+            if self.episode_length < 1:
+                raise ValueError(f"--env.episode_length must be >= 1, got {self.episode_length}")
 
     @property
     def package_name(self) -> str:

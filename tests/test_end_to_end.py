@@ -54,6 +54,30 @@ def test_plain_flags_work_without_a_config_file(tiny_dataset, tmp_path):
     assert config["use_graph"] is False
 
 
+@pytest.mark.parametrize(
+    "flags, reason",
+    [
+        (["--policy.num_keypoints=0"], "GraphTransporterConfig: num_keypoints must be a positive integer"),
+        (["--env.type=deformable", "--env.task=Rope-v9"], "DeformableEnvConfig: --env.task must be one of"),
+    ],
+)
+def test_lerobot_train_says_which_value_is_invalid(tmp_path, flags, reason):
+    """draccus reports only "Couldn't instantiate class ..."; the configs say why."""
+    cmd = [
+        str(BIN / "lerobot-train"),
+        "--policy.type=graph_transporter",
+        *flags,
+        "--policy.push_to_hub=false",
+        "--dataset.repo_id=local/never_read",
+        f"--dataset.root={tmp_path / 'never_read'}",
+        f"--output_dir={tmp_path / 'out'}",
+    ]
+    run = subprocess.run(cmd, capture_output=True, text=True, env=subprocess_env(), timeout=600)
+    assert run.returncode != 0
+    assert reason in run.stderr, run.stderr[-3000:]
+    assert not (tmp_path / "out").exists()
+
+
 def test_lerobot_eval_runs_the_checkpoint(trained, tmp_path):
     ckpt = trained / "checkpoints" / "last" / "pretrained_model"
     out = tmp_path / "eval"
