@@ -87,6 +87,37 @@ def test_render_agrees_with_mapping(rope_env: DeformableEnv) -> None:
     assert depth[mask].min() < 0.995
 
 
+def test_depth_observation_gives_heights_of_both_images(rope_env: DeformableEnv) -> None:
+    """obs_type="pixels_depth_state": the same images plus heights that read the beads (about
+    10 mm, 20 where one lies on another) and the table (0), the goal's kept through the episode."""
+    from gymnasium.utils.env_checker import check_env
+
+    env = DeformableEnv("rope", obs_type="pixels_depth_state")
+    try:
+        check_env(env)
+        obs, _ = env.reset(seed=100001)  # a start with beads lying on beads
+        assert env.observation_space.contains(obs)
+        plain, _ = rope_env.reset(seed=100001)
+        for key in ("top", "goal"):
+            assert np.array_equal(obs["pixels"][key], plain["pixels"][key])
+        current, goal, _ = unpack_environment_state(obs["environment_state"])
+        for heights, beads in ((obs["depth"]["top"], current), (obs["depth"]["goal"], goal)):
+            rows, cols = np.floor(table_to_pixel(beads)).astype(int).T
+            at_beads = heights[rows, cols]
+            assert 0.007 < np.median(at_beads) < 0.012
+            centres = np.argwhere(np.ones(heights.shape, bool)).reshape(*heights.shape, 2) + 0.5
+            nearest = np.linalg.norm(centres[:, :, None] - table_to_pixel(beads)[None, None], axis=-1).min(-1)
+            assert heights[nearest > 3.0].max() < 1e-4  # the table, beyond a bead's reach
+            assert (heights > 0.001).sum() > len(beads)
+        assert obs["depth"]["top"].max() > 0.017  # a bead on a bead
+        goal_heights = obs["depth"]["goal"].copy()
+        after, *_ = env.step(env.oracle_action())
+        assert np.array_equal(after["depth"]["goal"], goal_heights)
+        assert not np.array_equal(after["depth"]["top"], obs["depth"]["top"])
+    finally:
+        env.close()
+
+
 def test_arm_not_visible(rope_env: DeformableEnv) -> None:
     env = rope_env
     env.reset(seed=1)

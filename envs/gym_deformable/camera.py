@@ -41,6 +41,12 @@ _NEAR: float = 0.5
 _FAR: float = 1.1
 
 
+def heights_above_table(depth: np.ndarray) -> np.ndarray:
+    """``render_top_down``'s depth (metres from the camera) as heights above the table top
+    (metres, float32, >= 0): a bead lying alone reads about 10 mm, one lying on another about 20."""
+    return np.clip(CAMERA_HEIGHT - np.asarray(depth, dtype=np.float32), 0.0, CAMERA_HEIGHT)
+
+
 def table_to_pixel(xy: np.ndarray, image_size: int = IMAGE_SIZE) -> np.ndarray:
     """Map table ``(..., 2)`` xy metres to float ``(..., 2)`` (row, col) pixels.
 

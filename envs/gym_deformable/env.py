@@ -2,7 +2,10 @@
 
 One PyBullet client (``p.DIRECT``) per instance, so several envs can live in one process. Each
 ``step`` is one pick-and-place executed by the suction arm (robot.py); observations are the
-current and goal top-down images (camera.py) plus the packed ``environment_state`` (state.py).
+current and goal top-down images (camera.py) plus the packed ``environment_state`` (state.py);
+``obs_type="pixels_depth_state"`` adds both images' heights above the table under ``"depth"``
+(the camera is RGB-D; LeRobot's observation preprocessing takes uint8 images only, so its
+``--env.type=deformable`` keeps to ``pixels_state``).
 
 Reward: -1.0 for every action (so an episode's return is minus the number of actions it used,
 which is what ``lerobot-eval`` reports as ``sum_reward``); success is ``info["is_success"]`` and
@@ -25,10 +28,12 @@ from gymnasium import spaces
 
 from gym_deformable import oracle as oracle_lib
 from gym_deformable.camera import (
+    CAMERA_HEIGHT,
     IMAGE_SIZE,
     PAPER_METERS_PER_PIXEL,
     SUCCESS_THRESHOLD_M,
     WORKSPACE_BOUNDS,
+    heights_above_table,
     render_top_down,
 )
 from gym_deformable.objects import PHYSICS, BeadChain
@@ -55,7 +60,7 @@ TASK_DESCRIPTIONS: dict[str, str] = {
     "ring": "rearrange the rope ring to match the goal image",
 }
 """The language task of each object: LeRobot's rollout reads ``task`` / ``task_description``."""
-OBS_TYPES: tuple[str, ...] = ("pixels_state", "state")
+OBS_TYPES: tuple[str, ...] = ("pixels_state", "pixels_depth_state", "state")
 TIME_STEP: float = 1.0 / 240.0
 SOLVER_ITERATIONS: int = 30
 TABLE_HALF: tuple[float, float] = (0.5, 0.5)
@@ -102,14 +107,16 @@ class DeformableEnv(gym.Env):
             low=np.concatenate([lo, lo]), high=np.concatenate([hi, hi]), dtype=np.float32
         )
         state_space = spaces.Box(-np.inf, np.inf, (ENV_STATE_DIM,), np.float32)
-        if obs_type == "pixels_state":
+        if obs_type != "state":
             img = spaces.Box(0, 255, (self.image_size, self.image_size, 3), np.uint8)
-            self.observation_space = spaces.Dict(
-                {
-                    "pixels": spaces.Dict({"top": img, "goal": img}),
-                    "environment_state": state_space,
-                }
-            )
+            spaces_by_key: dict[str, spaces.Space] = {
+                "pixels": spaces.Dict({"top": img, "goal": img}),
+                "environment_state": state_space,
+            }
+            if obs_type == "pixels_depth_state":
+                height = spaces.Box(0.0, CAMERA_HEIGHT, (self.image_size, self.image_size), np.float32)
+                spaces_by_key["depth"] = spaces.Dict({"top": height, "goal": height})
+            self.observation_space = spaces.Dict(spaces_by_key)
         else:
             self.observation_space = spaces.Dict({"environment_state": state_space})
 
@@ -117,6 +124,7 @@ class DeformableEnv(gym.Env):
         self._build_world()
         self.goal_xy = self.chain.xy()
         self.goal_image = np.zeros((self.image_size, self.image_size, 3), np.uint8)
+        self.goal_heights = np.zeros((self.image_size, self.image_size), np.float32)
         self.task_plan: TaskPlan | None = None
         self.n_actions = 0
         self._last_info: dict[str, Any] = {}
@@ -190,6 +198,11 @@ class DeformableEnv(gym.Env):
         rgb, _, _ = render_top_down(self.client, self.image_size)
         return rgb
 
+    def _render_rgb_heights(self) -> tuple[np.ndarray, np.ndarray]:
+        rgb, depth, _ = render_top_down(self.client, self.image_size, with_depth=True)
+        assert depth is not None
+        return rgb, heights_above_table(depth)
+
     def _sample_goal(self) -> TaskPlan:
         for _ in range(50):
             plan = sample_task(self.np_random, self.is_ring)
@@ -235,6 +248,13 @@ class DeformableEnv(gym.Env):
         state = pack_environment_state(self.chain.xy(), self.goal_xy, self.is_ring)
         if self.obs_type == "state":
             return {"environment_state": state}
+        if self.obs_type == "pixels_depth_state":
+            rgb, heights = self._render_rgb_heights()
+            return {
+                "pixels": {"top": rgb, "goal": self.goal_image.copy()},
+                "depth": {"top": heights, "goal": self.goal_heights.copy()},
+                "environment_state": state,
+            }
         return {
             "pixels": {"top": self._render_rgb(), "goal": self.goal_image.copy()},
             "environment_state": state,
@@ -275,7 +295,9 @@ class DeformableEnv(gym.Env):
             plan.start_offset = np.zeros(2)
         self.task_plan = plan
         self.goal_xy = self.chain.xy()
-        if self.obs_type == "pixels_state" or self.render_mode == "rgb_array":
+        if self.obs_type == "pixels_depth_state":
+            self.goal_image, self.goal_heights = self._render_rgb_heights()
+        elif self.obs_type == "pixels_state" or self.render_mode == "rgb_array":
             self.goal_image = self._render_rgb()
         if initial is None:
             self._sample_initial(plan)
