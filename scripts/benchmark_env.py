@@ -73,8 +73,10 @@ def stability(obj: str, n_actions: int, seed: int) -> dict[str, float]:
     outside = 0
     nan = 0
     t = time.perf_counter()
+    lo, hi = env.action_space.low, env.action_space.high
     for i in range(n_actions):
-        a = env.action_space.sample() if i % 2 else None
+        # Every draw from the seeded generator, so that a setting's worst stretch can be rerun.
+        a = rng.uniform(lo, hi).astype(np.float32) if i % 2 else None
         if a is None:
             pos = env.bead_positions()
             a = np.concatenate([pos[rng.integers(len(pos)), :2], rng.uniform(
@@ -111,12 +113,18 @@ def main() -> None:
                         help="probe: override the carry lift height in metres (default: the object's)")
     parser.add_argument("--settle-max-steps", type=int, default=None,
                         help="probe: override the settling cap in 240 Hz steps (default: the object's)")
+    parser.add_argument("--bead-half-height", type=float, default=None,
+                        help="probe: half-height of the beads' collision boxes in metres, <= 0.005 "
+                        "(flat beads tip less; default: the object's)")
+    parser.add_argument("--solver-iterations", type=int, default=None,
+                        help="probe: the world's constraint-solver iterations (default: the object's)")
     args = parser.parse_args()
     # Probes of the per-object physics (docs/benchmarks.md section 1). The world is rebuilt from
     # gym_deformable.objects.PHYSICS on every reset, so overriding it here reaches every episode.
     overrides = {name: value for name, value in (
         ("bead_friction", args.bead_friction), ("table_friction", args.table_friction),
-        ("lift_height", args.lift_height), ("settle_max_steps", args.settle_max_steps))
+        ("lift_height", args.lift_height), ("settle_max_steps", args.settle_max_steps),
+        ("bead_half_height", args.bead_half_height), ("solver_iterations", args.solver_iterations))
         if value is not None}
     if overrides:
         from gym_deformable.objects import PHYSICS

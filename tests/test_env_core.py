@@ -185,7 +185,7 @@ def test_lerobot_rollout_marker_is_accepted_but_typos_are_not(rope_env: Deformab
 
 def test_carry_solver_iterations_are_restored(ring_env: DeformableEnv) -> None:
     import pybullet as p
-    from gym_deformable.env import SOLVER_ITERATIONS
+    from gym_deformable.objects import SOLVER_ITERATIONS
 
     ring_env.reset(seed=7)
     _, _, _, _, info = ring_env.step(ring_env.oracle_action())
@@ -207,10 +207,34 @@ def test_chain_physics_is_per_object(rope_env: DeformableEnv, ring_env: Deformab
         assert table[1] == pytest.approx(physics.table_friction)
         assert bead[1] == pytest.approx(physics.bead_friction)
     for bad in ({"bead_friction": 0.0}, {"table_friction": -1.0}, {"lift_height": 0.0},
-                {"lift_height": 0.5}):
+                {"lift_height": 0.5}, {"bead_half_height": 0.0}, {"bead_half_height": 0.01},
+                {"solver_iterations": 0}):
         kwargs = {"bead_friction": 1.0, "table_friction": 1.0, "lift_height": 0.02} | bad
         with pytest.raises(ValueError):
             ChainPhysics(**kwargs)
+
+
+def test_flat_beads_and_solver_iterations_come_from_the_objects_physics(monkeypatch) -> None:
+    """The probe settings of docs/benchmarks.md section 1 reach the world: flat collision boxes
+    resting at their half-height, the world's solver iterations, and the arm still picks."""
+    import dataclasses
+
+    import pybullet as p
+    from gym_deformable.objects import PHYSICS
+
+    flat = dataclasses.replace(PHYSICS["rope"], bead_half_height=0.002, solver_iterations=80)
+    monkeypatch.setitem(PHYSICS, "rope", flat)
+    env = DeformableEnv("rope", obs_type="state")
+    try:
+        env.reset(seed=3)
+        assert p.getPhysicsEngineParameters(physicsClientId=env.client)["numSolverIterations"] == 80
+        shape = p.getCollisionShapeData(env.chain.ids[0], -1, physicsClientId=env.client)[0]
+        assert shape[3] == pytest.approx((0.01, 0.01, 0.004))  # full box dimensions
+        assert np.median(env.bead_positions()[:, 2]) == pytest.approx(0.002, abs=5e-4)
+        _, _, _, _, info = env.step(env.oracle_action())
+        assert info["pick_succeeded"]
+    finally:
+        env.close()
 
 
 def test_simulation_fingerprint_is_stable_and_changes_with_the_physics(monkeypatch) -> None:

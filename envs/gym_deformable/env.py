@@ -62,7 +62,6 @@ TASK_DESCRIPTIONS: dict[str, str] = {
 """The language task of each object: LeRobot's rollout reads ``task`` / ``task_description``."""
 OBS_TYPES: tuple[str, ...] = ("pixels_state", "pixels_depth_state", "state")
 TIME_STEP: float = 1.0 / 240.0
-SOLVER_ITERATIONS: int = 30
 TABLE_HALF: tuple[float, float] = (0.5, 0.5)
 TABLE_CENTER: tuple[float, float] = (0.4, 0.0)
 TABLE_COLOR: tuple[float, float, float, float] = (0.82, 0.82, 0.78, 1.0)
@@ -132,10 +131,11 @@ class DeformableEnv(gym.Env):
     # --- world --------------------------------------------------------------------------------
     def _build_world(self) -> None:
         c = self.client
+        physics = PHYSICS[self.object]
         p.resetSimulation(physicsClientId=c)
         p.setGravity(0, 0, -9.8, physicsClientId=c)
         p.setPhysicsEngineParameter(
-            fixedTimeStep=TIME_STEP, numSolverIterations=SOLVER_ITERATIONS,
+            fixedTimeStep=TIME_STEP, numSolverIterations=physics.solver_iterations,
             deterministicOverlappingPairs=1, physicsClientId=c,
         )
         half = [TABLE_HALF[0], TABLE_HALF[1], 0.01]
@@ -146,7 +146,6 @@ class DeformableEnv(gym.Env):
         self.table = p.createMultiBody(
             0, col, vis, [TABLE_CENTER[0], TABLE_CENTER[1], -0.01], physicsClientId=c
         )
-        physics = PHYSICS[self.object]
         p.changeDynamics(self.table, -1, lateralFriction=physics.table_friction,
                          physicsClientId=c)
         self.robot = SuctionArm(c)

@@ -28,6 +28,8 @@ ANGULAR_DAMPING: float = 0.5
 """Damping removes the ringing of the stiff constraint chain so it settles within a few dozen
 240 Hz steps; it is far below what would make dragging look viscous."""
 CONSTRAINT_MAX_FORCE: float = 100.0
+SOLVER_ITERATIONS: int = 30
+"""The world's constraint-solver iterations for both shipped objects (``ChainPhysics``)."""
 ROPE_COLOR: tuple[float, float, float, float] = (0.85, 0.25, 0.10, 1.0)
 RING_COLOR: tuple[float, float, float, float] = (0.10, 0.35, 0.85, 1.0)
 
@@ -50,6 +52,13 @@ class ChainPhysics:
     table_friction: float
     lift_height: float
     settle_max_steps: int = 120
+    bead_half_height: float = BEAD_HALF_EXTENT
+    """Half-height of a bead's collision box (its footprint stays 2 x ``BEAD_HALF_EXTENT``
+    square): a flat bead tips onto an edge only under a larger pull than a cube."""
+    solver_iterations: int = SOLVER_ITERATIONS
+    """The world's constraint-solver iterations (carrying a ring bead uses at least
+    ``robot.CARRY_SOLVER_ITERATIONS``): on a rough table more are needed to keep the chain
+    from being left stretched, at a cost in speed."""
 
     def __post_init__(self) -> None:
         for name in ("bead_friction", "table_friction"):
@@ -59,6 +68,12 @@ class ChainPhysics:
             raise ValueError(f"lift_height must be in (0, 0.1] metres, got {self.lift_height}")
         if self.settle_max_steps < 10:
             raise ValueError(f"settle_max_steps must be >= 10, got {self.settle_max_steps}")
+        if not 0.0 < self.bead_half_height <= BEAD_HALF_EXTENT:
+            raise ValueError(
+                f"bead_half_height must be in (0, {BEAD_HALF_EXTENT}] metres, got {self.bead_half_height}"
+            )
+        if self.solver_iterations < 1:
+            raise ValueError(f"solver_iterations must be >= 1, got {self.solver_iterations}")
 
 
 PHYSICS: dict[str, ChainPhysics] = {
@@ -86,7 +101,8 @@ class BeadChain:
         self.is_ring = is_ring
         self.spacing = spacing
         col = p.createCollisionShape(
-            p.GEOM_BOX, halfExtents=[BEAD_HALF_EXTENT] * 3, physicsClientId=client
+            p.GEOM_BOX, halfExtents=[BEAD_HALF_EXTENT, BEAD_HALF_EXTENT, physics.bead_half_height],
+            physicsClientId=client,
         )
         vis = p.createVisualShape(
             p.GEOM_SPHERE,
@@ -100,7 +116,7 @@ class BeadChain:
                 baseMass=BEAD_MASS,
                 baseCollisionShapeIndex=col,
                 baseVisualShapeIndex=vis,
-                basePosition=[0.4 + i * spacing, 0.0, BEAD_HALF_EXTENT],
+                basePosition=[0.4 + i * spacing, 0.0, physics.bead_half_height],
                 physicsClientId=client,
             )
             p.changeDynamics(
@@ -144,7 +160,7 @@ class BeadChain:
         for i, bid in enumerate(self.ids):
             orn = p.getQuaternionFromEuler([0.0, 0.0, float(yaw[i])])
             p.resetBasePositionAndOrientation(
-                bid, [float(xy[i, 0]), float(xy[i, 1]), BEAD_HALF_EXTENT], orn,
+                bid, [float(xy[i, 0]), float(xy[i, 1]), self.physics.bead_half_height], orn,
                 physicsClientId=self.client,
             )
             p.resetBaseVelocity(bid, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)

@@ -22,7 +22,7 @@ import numpy as np
 import pybullet as p
 import pybullet_data
 
-from gym_deformable.objects import BEAD_HALF_EXTENT, BeadChain
+from gym_deformable.objects import BeadChain
 
 ARM_URDF: str = "xarm/xarm6_robot.urdf"
 ARM_JOINTS: tuple[int, ...] = (1, 2, 3, 4, 5, 6)
@@ -215,7 +215,7 @@ class SuctionArm:
         """
         pick_xy = np.asarray(pick_xy, dtype=np.float64)
         place_xy = np.asarray(place_xy, dtype=np.float64)
-        top = float(chain.positions()[:, 2].max()) + BEAD_HALF_EXTENT
+        top = float(chain.positions()[:, 2].max()) + chain.physics.bead_half_height
         above = np.array([pick_xy[0], pick_xy[1], top + APPROACH_HEIGHT])
         if self.move_tip(above, iterations=30) > REACH_TOLERANCE:
             self.go_home()
@@ -240,8 +240,8 @@ class SuctionArm:
         base_iterations = p.getPhysicsEngineParameters(physicsClientId=self.client)[
             "numSolverIterations"]
         if chain.is_ring:
-            p.setPhysicsEngineParameter(
-                numSolverIterations=CARRY_SOLVER_ITERATIONS, physicsClientId=self.client)
+            p.setPhysicsEngineParameter(numSolverIterations=max(CARRY_SOLVER_ITERATIONS, base_iterations),
+                                        physicsClientId=self.client)
         for target, step in ((lifted, LIFT_STEP), (carried, MOVE_STEP), (lowered, LIFT_STEP)):
             start = self.tip_position()
             for wp in _segment(start, target, step):
