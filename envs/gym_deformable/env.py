@@ -193,14 +193,12 @@ class DeformableEnv(gym.Env):
             steps = self.chain.physics.settle_max_steps if k == n - 1 else CRUMPLE_SETTLE_STEPS
             self.free_suction.move_bead(self.chain, i, target, settle_steps=steps)
 
-    def _render_rgb(self) -> np.ndarray:
-        rgb, _, _ = render_top_down(self.client, self.image_size)
-        return rgb
-
-    def _render_rgb_heights(self) -> tuple[np.ndarray, np.ndarray]:
-        rgb, depth, _ = render_top_down(self.client, self.image_size, with_depth=True)
-        assert depth is not None
-        return rgb, heights_above_table(depth)
+    def _render(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """The RGB image, and the heights above the table when the observation has depth."""
+        rgb, depth, _ = render_top_down(
+            self.client, self.image_size, with_depth=self.obs_type == "pixels_depth_state"
+        )
+        return rgb, None if depth is None else heights_above_table(depth)
 
     def _sample_goal(self) -> TaskPlan:
         for _ in range(50):
@@ -247,17 +245,14 @@ class DeformableEnv(gym.Env):
         state = pack_environment_state(self.chain.xy(), self.goal_xy, self.is_ring)
         if self.obs_type == "state":
             return {"environment_state": state}
-        if self.obs_type == "pixels_depth_state":
-            rgb, heights = self._render_rgb_heights()
-            return {
-                "pixels": {"top": rgb, "goal": self.goal_image.copy()},
-                "depth": {"top": heights, "goal": self.goal_heights.copy()},
-                "environment_state": state,
-            }
-        return {
-            "pixels": {"top": self._render_rgb(), "goal": self.goal_image.copy()},
+        rgb, heights = self._render()
+        obs: dict[str, Any] = {
+            "pixels": {"top": rgb, "goal": self.goal_image.copy()},
             "environment_state": state,
         }
+        if heights is not None:
+            obs["depth"] = {"top": heights, "goal": self.goal_heights.copy()}
+        return obs
 
     # --- gym API ------------------------------------------------------------------------------
     def reset(
@@ -294,10 +289,10 @@ class DeformableEnv(gym.Env):
             plan.start_offset = np.zeros(2)
         self.task_plan = plan
         self.goal_xy = self.chain.xy()
-        if self.obs_type == "pixels_depth_state":
-            self.goal_image, self.goal_heights = self._render_rgb_heights()
-        elif self.obs_type == "pixels_state" or self.render_mode == "rgb_array":
-            self.goal_image = self._render_rgb()
+        if self.obs_type != "state" or self.render_mode == "rgb_array":
+            self.goal_image, heights = self._render()
+            if heights is not None:
+                self.goal_heights = heights
         if initial is None:
             self._sample_initial(plan)
         else:
@@ -331,7 +326,7 @@ class DeformableEnv(gym.Env):
         """The current top-down RGB image (uint8 (H, W, 3))."""
         if self.render_mode is None:
             return None
-        return self._render_rgb()
+        return self._render()[0]
 
     @property
     def task_description(self) -> str:

@@ -53,15 +53,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     overrides = InferenceOverrides.from_args(args)
     suffix = overrides.suffix()
     imitation_cache = args.output_dir / f"imitation_{args.split}{suffix}.json"
-    if args.no_imitation:  # success alone; errors an earlier run of this folder measured are kept
-        errors: dict = (
-            json.loads(imitation_cache.read_text())
-            if imitation_cache.exists()
-            else {obj: {} for obj in ENV_TASKS}
-        )
-    elif args.dataset_root is None:
+    if args.no_imitation and not imitation_cache.exists():  # success alone
+        errors: dict = {obj: {} for obj in ENV_TASKS}
+    elif not args.no_imitation and args.dataset_root is None:
         raise ValueError("--dataset.root is required for the imitation error (--no-imitation: success only)")
-    else:
+    else:  # measured, or read from the folder's cache (which needs no dataset)
         errors = imitation_errors(args.policy_path, args.dataset_root, args.dataset_repo_id, imitation_cache,
                                   split=args.split, device=args.device, overrides=overrides,
                                   threads=args.threads)
