@@ -12,6 +12,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import platform
+import shlex
+import sys
 import time
 
 import numpy as np
@@ -93,6 +95,10 @@ def stability(obj: str, n_actions: int, seed: int) -> dict[str, float]:
             "off_table": outside, "actions_per_s_state_only": n_actions / elapsed}
 
 
+def _friction_or_none(text: str) -> float | None:
+    return None if text.lower() == "none" else float(text)
+
+
 def histogram(lengths: list[int]) -> str:
     counts = np.bincount(np.asarray(lengths), minlength=MAX_ACTIONS + 1)
     return "\n".join(f"    {n:2d} | {'#' * int(c)} {int(c)}" for n, c in enumerate(counts) if c)
@@ -105,6 +111,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0, help="first task seed")
     parser.add_argument("--stability-actions", type=int, default=1000,
                         help="random actions in the stability check (default 1000)")
+    parser.add_argument("--stability-seeds", type=int, default=1,
+                        help="stability checks from seeds --seed, --seed + 1, ... (default 1): the worst "
+                        "stretch is one extreme of a chaotic run and varies between seeds")
     parser.add_argument("--bead-friction", type=float, default=None,
                         help="probe: override the beads' lateral friction (default: the object's)")
     parser.add_argument("--table-friction", type=float, default=None,
@@ -118,14 +127,24 @@ def main() -> None:
                         "(flat beads tip less; default: the object's)")
     parser.add_argument("--solver-iterations", type=int, default=None,
                         help="probe: the world's constraint-solver iterations (default: the object's)")
+    parser.add_argument("--constraint-max-force", type=float, default=None,
+                        help="probe: newtons a bead-to-bead constraint may apply (default: the object's)")
+    parser.add_argument("--relax-friction", type=_friction_or_none, default=...,
+                        help="probe: bead-on-table friction while a stretched chain relaxes after "
+                        "settling, or 'none' for no relaxation (default: the object's)")
     args = parser.parse_args()
+    if args.stability_seeds < 1:
+        parser.error(f"--stability-seeds must be >= 1, got {args.stability_seeds}")
     # Probes of the per-object physics (docs/benchmarks.md section 1). The world is rebuilt from
     # gym_deformable.objects.PHYSICS on every reset, so overriding it here reaches every episode.
     overrides = {name: value for name, value in (
         ("bead_friction", args.bead_friction), ("table_friction", args.table_friction),
         ("lift_height", args.lift_height), ("settle_max_steps", args.settle_max_steps),
-        ("bead_half_height", args.bead_half_height), ("solver_iterations", args.solver_iterations))
+        ("bead_half_height", args.bead_half_height), ("solver_iterations", args.solver_iterations),
+        ("constraint_max_force", args.constraint_max_force))
         if value is not None}
+    if args.relax_friction is not ...:
+        overrides["relax_friction"] = args.relax_friction
     if overrides:
         from gym_deformable.objects import PHYSICS
 
@@ -133,9 +152,9 @@ def main() -> None:
             PHYSICS[name] = dataclasses.replace(physics, **overrides)
     objects = ["rope", "ring"] if args.object == "both" else [args.object]
     lines = ["## gym_deformable benchmark", "",
-             f"`python scripts/benchmark_env.py --tasks {args.tasks} --object {args.object} "
-             f"--seed {args.seed}` on {platform.processor() or platform.machine()}, one core "
-             "per run, 128 px images, TinyRenderer.", "",
+             f"`python scripts/benchmark_env.py {shlex.join(sys.argv[1:])}` on "
+             f"{platform.processor() or platform.machine()}, one core per run, 128 px images, "
+             "TinyRenderer.", "",
              "| object | tasks | oracle success (<=20) | mean / median / min / max actions | "
              "actions/s (step incl. arm + render) | reset s | end-to-end actions/s | "
              "render ms | missed picks |",
@@ -154,14 +173,15 @@ def main() -> None:
                      f"{histogram(r['lengths'])}\n```")
         print(f"[{obj}] done", flush=True)
     lines += [""] + hists + ["", f"Stability, {args.stability_actions} random actions:", "",
-              "| object | max constraint stretch (mm) | bead z range (mm) | NaN | off table | "
-              "actions/s (no rendering) |", "|---|---|---|---|---|---|"]
+              "| object | seed | max constraint stretch (mm) | bead z range (mm) | NaN | off table | "
+              "actions/s (no rendering) |", "|---|---|---|---|---|---|---|"]
     for obj in objects:
-        s = stability(obj, args.stability_actions, args.seed)
-        lines.append(
-            f"| {obj} | {1000 * s['stretch']:.2f} | {1000 * s['min_z']:.1f} .. "
-            f"{1000 * s['max_z']:.1f} | {s['nan']} | {s['off_table']} | "
-            f"{s['actions_per_s_state_only']:.2f} |")
+        for seed in range(args.seed, args.seed + args.stability_seeds):
+            s = stability(obj, args.stability_actions, seed)
+            lines.append(
+                f"| {obj} | {seed} | {1000 * s['stretch']:.2f} | {1000 * s['min_z']:.1f} .. "
+                f"{1000 * s['max_z']:.1f} | {s['nan']} | {s['off_table']} | "
+                f"{s['actions_per_s_state_only']:.2f} |")
         print(f"[{obj}] stability done", flush=True)
     print("\n".join(lines))
 

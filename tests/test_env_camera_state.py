@@ -88,8 +88,9 @@ def test_render_agrees_with_mapping(rope_env: DeformableEnv) -> None:
 
 
 def test_depth_observation_gives_heights_of_both_images(rope_env: DeformableEnv) -> None:
-    """obs_type="pixels_depth_state": the same images plus heights that read the beads (about
-    10 mm, 20 where one lies on another) and the table (0), the goal's kept through the episode."""
+    """obs_type="pixels_depth_state": the same images plus heights that read the beads (the top of
+    a drawn sphere, more where one lies on another) and the table (0), the goal's kept through the
+    episode."""
     from gymnasium.utils.env_checker import check_env
 
     env = DeformableEnv("rope", obs_type="pixels_depth_state")
@@ -104,12 +105,14 @@ def test_depth_observation_gives_heights_of_both_images(rope_env: DeformableEnv)
         for heights, beads in ((obs["depth"]["top"], current), (obs["depth"]["goal"], goal)):
             rows, cols = np.floor(table_to_pixel(beads)).astype(int).T
             at_beads = heights[rows, cols]
-            assert 0.007 < np.median(at_beads) < 0.012
+            bead_top = env.chain.physics.bead_half_height + BEAD_VISUAL_RADIUS
+            # below the sphere's top by the pixel's offset from the bead and the sphere's facets
+            assert bead_top - 0.005 < np.median(at_beads) <= bead_top
             centres = np.argwhere(np.ones(heights.shape, bool)).reshape(*heights.shape, 2) + 0.5
             nearest = np.linalg.norm(centres[:, :, None] - table_to_pixel(beads)[None, None], axis=-1).min(-1)
             assert heights[nearest > 3.0].max() < 1e-4  # the table, beyond a bead's reach
             assert (heights > 0.001).sum() > len(beads)
-        assert obs["depth"]["top"].max() > 0.017  # a bead on a bead
+        assert obs["depth"]["top"].max() > bead_top + 0.002  # a bead on a bead
         goal_heights = obs["depth"]["goal"].copy()
         after, *_ = env.step(env.oracle_action())
         assert np.array_equal(after["depth"]["goal"], goal_heights)

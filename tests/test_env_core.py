@@ -146,7 +146,8 @@ def test_random_actions_keep_physics_sane(
         picks += int(info["pick_succeeded"])
         pos = env.bead_positions()
         assert np.all(np.isfinite(pos))
-        assert pos[:, 2].min() > 0.003 and pos[:, 2].max() < 0.03  # resting on the table
+        # resting on the table (a bead centre sits its collision box's half-height above it)
+        assert pos[:, 2].min() > 0.5 * env.chain.physics.bead_half_height and pos[:, 2].max() < 0.03
         assert np.all(np.abs(pos[:, 0] - 0.4) < 0.5) and np.all(np.abs(pos[:, 1]) < 0.5)
         assert env.constraint_errors().max() < 0.003  # metres of stretch, rest length 14.7 mm
     assert picks >= 7
@@ -206,9 +207,12 @@ def test_chain_physics_is_per_object(rope_env: DeformableEnv, ring_env: Deformab
         bead = p.getDynamicsInfo(env.chain.ids[0], -1, physicsClientId=env.client)
         assert table[1] == pytest.approx(physics.table_friction)
         assert bead[1] == pytest.approx(physics.bead_friction)
+        force = p.getConstraintInfo(env.chain.constraints[0], physicsClientId=env.client)[10]
+        assert force == pytest.approx(physics.constraint_max_force)
     for bad in ({"bead_friction": 0.0}, {"table_friction": -1.0}, {"lift_height": 0.0},
                 {"lift_height": 0.5}, {"bead_half_height": 0.0}, {"bead_half_height": 0.01},
-                {"solver_iterations": 0}):
+                {"solver_iterations": 0}, {"constraint_max_force": 0.0}, {"relax_friction": 0.0},
+                {"relax_tolerance": -0.001}, {"relax_max_steps": 5}):
         kwargs = {"bead_friction": 1.0, "table_friction": 1.0, "lift_height": 0.02} | bad
         with pytest.raises(ValueError):
             ChainPhysics(**kwargs)
@@ -222,15 +226,16 @@ def test_flat_beads_and_solver_iterations_come_from_the_objects_physics(monkeypa
     import pybullet as p
     from gym_deformable.objects import PHYSICS
 
-    flat = dataclasses.replace(PHYSICS["rope"], bead_half_height=0.002, solver_iterations=80)
+    flat = dataclasses.replace(PHYSICS["rope"], bead_half_height=0.003, solver_iterations=80)
     monkeypatch.setitem(PHYSICS, "rope", flat)
     env = DeformableEnv("rope", obs_type="state")
     try:
         env.reset(seed=3)
         assert p.getPhysicsEngineParameters(physicsClientId=env.client)["numSolverIterations"] == 80
         shape = p.getCollisionShapeData(env.chain.ids[0], -1, physicsClientId=env.client)[0]
-        assert shape[3] == pytest.approx((0.01, 0.01, 0.004))  # full box dimensions
-        assert np.median(env.bead_positions()[:, 2]) == pytest.approx(0.002, abs=5e-4)
+        assert shape[3] == pytest.approx((0.01, 0.01, 0.006))  # full box dimensions
+        env.chain.set_xy(env.chain.xy())  # laid flat: every centre its half-height above the table
+        assert env.bead_positions()[:, 2] == pytest.approx(np.full(env.n_beads, 0.003))
         _, _, _, _, info = env.step(env.oracle_action())
         assert info["pick_succeeded"]
     finally:
@@ -272,3 +277,77 @@ def test_carry_lifts_the_cup_by_the_objects_lift_height(rope_env: DeformableEnv)
     assert info["pick_succeeded"] and heights
     rise = max(heights) - min(heights)  # the lowering ends at the height of the contact
     assert rise == pytest.approx(rope_env.chain.physics.lift_height, abs=0.0005)
+
+
+def _stretched_rope(env: DeformableEnv) -> None:
+    """The rope laid out straight with every constraint stretched 7 mm (half a rest length)."""
+    from gym_deformable.tasks import BEAD_SPACING
+
+    env.chain.set_xy(np.stack([0.3 + np.arange(env.n_beads) * 1.5 * BEAD_SPACING, np.zeros(env.n_beads)], 1))
+
+
+def test_a_stretched_rope_relaxes_on_slippery_beads_and_gets_its_friction_back(
+    rope_env: DeformableEnv,
+) -> None:
+    import pybullet as p
+    from gym_deformable import robot
+
+    physics = rope_env.chain.physics
+    assert physics.relax_friction is not None  # the shipped rope relaxes
+    rope_env.reset(seed=0)
+    _stretched_rope(rope_env)
+    assert rope_env.chain.constraint_errors().max() > 0.005
+    frictions: list[float] = []
+    step = p.stepSimulation
+
+    def recording_step(*args: object, **kwargs: object) -> object:
+        frictions.append(p.getDynamicsInfo(rope_env.chain.ids[5], -1, physicsClientId=rope_env.client)[1])
+        return step(*args, **kwargs)
+
+    p.stepSimulation = recording_step
+    try:
+        steps = robot.relax(rope_env.client, rope_env.chain)
+    finally:
+        p.stepSimulation = step
+    assert 0 < steps <= physics.relax_max_steps and len(frictions) == steps
+    assert frictions[0] == pytest.approx(physics.relax_friction / physics.table_friction)
+    assert rope_env.chain.constraint_errors().max() <= physics.relax_tolerance / 2
+    bead = p.getDynamicsInfo(rope_env.chain.ids[5], -1, physicsClientId=rope_env.client)
+    assert bead[1] == pytest.approx(physics.bead_friction)
+    assert robot.relax(rope_env.client, rope_env.chain) == 0  # nothing left stretched
+
+
+def test_an_object_without_relaxation_is_left_as_it_lies(ring_env: DeformableEnv) -> None:
+    from gym_deformable import robot
+
+    assert ring_env.chain.physics.relax_friction is None
+    ring_env.reset(seed=0)
+    xy = ring_env.chain.xy()
+    ring_env.chain.set_xy(xy.mean(0) + 1.3 * (xy - xy.mean(0)))  # the ring stretched
+    before = ring_env.bead_positions()
+    assert ring_env.chain.constraint_errors().max() > 0.003
+    assert robot.relax(ring_env.client, ring_env.chain) == 0
+    assert np.array_equal(ring_env.bead_positions(), before)
+
+
+def test_settling_relaxes_what_friction_holds_stretched(monkeypatch, rope_env: DeformableEnv) -> None:
+    """The arm's random moves on the rough rope table leave the chain stretched past the relaxation
+    tolerance now and then; settling relaxes it, so no step ends stretched past it."""
+    from gym_deformable import robot
+
+    relaxed: list[int] = []
+    relax = robot.relax
+
+    def counting_relax(client: int, chain: object) -> int:
+        relaxed.append(relax(client, chain))
+        return relaxed[-1]
+
+    monkeypatch.setattr(robot, "relax", counting_relax)
+    rope_env.reset(seed=7)
+    rng = np.random.default_rng(7)
+    for _ in range(12):
+        pos = rope_env.bead_positions()
+        a = np.concatenate([pos[rng.integers(len(pos)), :2], rng.uniform(*WORKSPACE_BOUNDS.T)])
+        rope_env.step(a.astype(np.float32))
+        assert rope_env.chain.constraint_errors().max() <= rope_env.chain.physics.relax_tolerance
+    assert any(steps > 0 for steps in relaxed)

@@ -6,9 +6,10 @@ length ahead of the previous bead in that bead's own frame, so bead ``i`` behave
 rod from its centre to bead ``i + 1`` and the chain bends freely at every bead. The ring is
 closed by one more constraint from the last bead to the first.
 
-Collision boxes are small (5 mm half-extent) for stable stacking; the visual spheres are
-larger (7.5 mm radius = 4 px at 3.75 mm/px) and plainly coloured so the chain is clearly
-visible in the 128 px image and rendering stays cheap and deterministic.
+Collision boxes are small (a 10 mm square footprint; 10 mm tall for the ring, 4 mm for the rope,
+``ChainPhysics.bead_half_height``) for stable stacking; the visual spheres are larger (7.5 mm
+radius = 4 px at 3.75 mm/px) and plainly coloured so the chain is clearly visible in the 128 px
+image and rendering stays cheap and deterministic.
 """
 
 from __future__ import annotations
@@ -59,6 +60,21 @@ class ChainPhysics:
     """The world's constraint-solver iterations (carrying a ring bead uses at least
     ``robot.CARRY_SOLVER_ITERATIONS``): on a rough table more are needed to keep the chain
     from being left stretched, at a cost in speed."""
+    constraint_max_force: float = CONSTRAINT_MAX_FORCE
+    """Newtons a bead-to-bead constraint may apply. Each constraint pins the next bead to a point
+    in the previous bead's frame, so a tilted bead pulls its neighbour down; with flat beads the
+    full 100 N pressed one through the table."""
+    relax_friction: float | None = None
+    """Bead-on-table friction while the chain relaxes after it settles, or None for no relaxation.
+    On a rough table friction can hold a chain that the constraints have not yet pulled together;
+    when settling leaves a constraint stretched past ``relax_tolerance``, every bead's friction
+    drops (to ``relax_friction / table_friction``, so bead on bead becomes slippery too) until the
+    stretch is half the tolerance or ``relax_max_steps`` have passed, and is then restored."""
+    relax_tolerance: float = 0.002
+    """Constraint stretch (metres) that starts a relaxation."""
+    relax_max_steps: int = 1000
+    """Cap on the 240 Hz steps of one relaxation: most take 10 to 30, but a fold whose own bead lay
+    where the next had to go took 900 to come free (docs/benchmarks.md section 1)."""
 
     def __post_init__(self) -> None:
         for name in ("bead_friction", "table_friction"):
@@ -74,18 +90,32 @@ class ChainPhysics:
             )
         if self.solver_iterations < 1:
             raise ValueError(f"solver_iterations must be >= 1, got {self.solver_iterations}")
+        if not self.constraint_max_force > 0.0:
+            raise ValueError(f"constraint_max_force must be > 0 newtons, got {self.constraint_max_force}")
+        if self.relax_friction is not None and not self.relax_friction > 0.0:
+            raise ValueError(f"relax_friction must be > 0 or None, got {self.relax_friction}")
+        if not self.relax_tolerance > 0.0:
+            raise ValueError(f"relax_tolerance must be > 0 metres, got {self.relax_tolerance}")
+        if self.relax_max_steps < 10:
+            raise ValueError(f"relax_max_steps must be >= 10, got {self.relax_max_steps}")
 
 
 PHYSICS: dict[str, ChainPhysics] = {
-    "rope": ChainPhysics(bead_friction=1.0, table_friction=1.0, lift_height=0.02),
+    "rope": ChainPhysics(
+        bead_friction=1.0, table_friction=4.0, lift_height=0.005, bead_half_height=0.002,
+        constraint_max_force=30.0, relax_friction=0.3,
+    ),
     "ring": ChainPhysics(bead_friction=1.0, table_friction=1.0, lift_height=0.02),
 }
 """Per object, so one object can be tuned without touching the other (the generated data and
-every result depend on these). Both use friction 1.0 and a 2 cm lift: with 0.5 the dragged chain
-slid and the oracle stalled (shared/reference/anchors.md). Rougher tables and lower lifts make
-the rope's oracle sequences longer (closer to the paper's 4..19) but leave beads tipped onto an
-edge and held there by friction, with constraints stretched 5-14 mm after settling, in about 1 %
-of random actions (docs/benchmarks.md section 1), so they were not adopted."""
+every result depend on these). The rope lies on a rough table (bead on table 4.0), is lifted only
+5 mm and has flat beads (4 mm thick, so a pulled bead tips onto an edge less often): more of it
+stays where it lies while one bead is carried, so one move undoes less of a deformation and the oracle's
+sequences follow the paper's (mostly 4..19 actions). Friction that rough leaves the chain held
+stretched after settling, so it relaxes (``relax_friction``), and its constraints are capped at 30 N
+(100 N pulled a bead through the table). The ring keeps the earlier physics, friction 1.0 and a
+2 cm lift (with 0.5 the dragged chain slid and the oracle stalled, shared/reference/anchors.md),
+whose lengths already follow the paper's. docs/benchmarks.md section 1 has every setting tried."""
 
 
 class BeadChain:
@@ -144,7 +174,7 @@ class BeadChain:
                 childFramePosition=[0, 0, 0],
                 physicsClientId=client,
             )
-            p.changeConstraint(cid, maxForce=CONSTRAINT_MAX_FORCE, physicsClientId=client)
+            p.changeConstraint(cid, maxForce=physics.constraint_max_force, physicsClientId=client)
             self.constraints.append(cid)
 
     def set_xy(self, xy: np.ndarray) -> None:
@@ -181,6 +211,11 @@ class BeadChain:
             float(np.linalg.norm(p.getBaseVelocity(b, physicsClientId=self.client)[0]))
             for b in self.ids
         )
+
+    def set_bead_friction(self, friction: float) -> None:
+        """Every bead's lateral friction (Bullet multiplies it with the table's and the other bead's)."""
+        for b in self.ids:
+            p.changeDynamics(b, -1, lateralFriction=friction, physicsClientId=self.client)
 
     def constraint_errors(self) -> np.ndarray:
         """Distance (metres) between the two ends of every constraint: how far the chain is

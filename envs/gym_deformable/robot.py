@@ -9,9 +9,9 @@ query between the cup and the beads) a point-to-point constraint ties the touche
 cup; releasing removes it.
 
 The motion is what makes the greedy oracle work (shared/reference/anchors.md): lift only a
-little (the object's ``ChainPhysics.lift_height``, 2 cm for both) at 1 mm per 240 Hz step,
-move at 2 mm per step, lower at 1 mm per step, then let the chain settle and stop as soon as it
-is still.
+little (the object's ``ChainPhysics.lift_height``, 5 mm for the rope, 2 cm for the ring) at 1 mm
+per 240 Hz step, move at 2 mm per step, lower at 1 mm per step, then let the chain settle, stop
+as soon as it is still, and relax it if friction holds it stretched (``relax``).
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ class PickPlaceResult:
 
 def settle(client: int, chain: BeadChain, max_steps: int | None = None) -> int:
     """Step until the chain is still (checked every 5 steps) or ``max_steps`` (default: the
-    chain's ``settle_max_steps``); returns steps."""
+    chain's ``settle_max_steps``), then relax it if it was left stretched; returns steps."""
     if max_steps is None:
         max_steps = chain.physics.settle_max_steps
     steps = 0
@@ -77,6 +77,25 @@ def settle(client: int, chain: BeadChain, max_steps: int | None = None) -> int:
         steps += 5
         if steps >= SETTLE_MIN_STEPS and chain.max_speed() < SETTLE_SPEED:
             break
+    return steps + relax(client, chain)
+
+
+def relax(client: int, chain: BeadChain) -> int:
+    """Let the constraints pull a chain that friction holds stretched back together on slippery
+    beads (``ChainPhysics.relax_friction``), checked every 10 steps; returns steps (0 when the
+    object does not relax or nothing is stretched past its ``relax_tolerance``)."""
+    physics = chain.physics
+    if physics.relax_friction is None or chain.constraint_errors().max() <= physics.relax_tolerance:
+        return 0
+    chain.set_bead_friction(physics.relax_friction / physics.table_friction)
+    steps = 0
+    while steps < physics.relax_max_steps:
+        for _ in range(10):
+            p.stepSimulation(physicsClientId=client)
+        steps += 10
+        if chain.constraint_errors().max() <= physics.relax_tolerance / 2:
+            break
+    chain.set_bead_friction(physics.bead_friction)
     return steps
 
 
