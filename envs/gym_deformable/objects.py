@@ -102,20 +102,21 @@ class ChainPhysics:
 
 PHYSICS: dict[str, ChainPhysics] = {
     "rope": ChainPhysics(
-        bead_friction=1.0, table_friction=4.0, lift_height=0.005, bead_half_height=0.002,
+        bead_friction=1.0, table_friction=4.0, lift_height=0.03, bead_half_height=0.002,
         constraint_max_force=30.0, relax_friction=0.3,
     ),
     "ring": ChainPhysics(bead_friction=1.0, table_friction=1.0, lift_height=0.02),
 }
 """Per object, so one object can be tuned without touching the other (the generated data and
-every result depend on these). The rope lies on a rough table (bead on table 4.0), is lifted only
-5 mm and has flat beads (4 mm thick, so a pulled bead tips onto an edge less often): more of it
-stays where it lies while one bead is carried, so one move undoes less of a deformation and the oracle's
-sequences follow the paper's (mostly 4..19 actions). Friction that rough leaves the chain held
-stretched after settling, so it relaxes (``relax_friction``), and its constraints are capped at 30 N
-(100 N pulled a bead through the table). The ring keeps the earlier physics, friction 1.0 and a
-2 cm lift (with 0.5 the dragged chain slid and the oracle stalled, shared/reference/anchors.md),
-whose lengths already follow the paper's. docs/benchmarks.md section 1 has every setting tried."""
+every result depend on these). The rope lies on a rough table (bead on table 4.0) and has flat
+beads (4 mm thick, so a pulled bead tips onto an edge less often): more of it stays where it lies
+while one bead is carried (3 cm up, within Deformable Ravens' 2-4 cm), so one move undoes less of
+a deformation and the oracle's sequences follow the paper's (mostly 4..19 actions). Friction that
+rough leaves the chain held stretched after settling, so it relaxes (``relax_friction``), and its
+constraints are capped at 30 N (100 N pulled a bead through the table). The ring keeps the
+earlier physics, friction 1.0 and a 2 cm lift (with 0.5 the dragged chain slid and the oracle
+stalled, shared/reference/anchors.md), whose lengths already follow the paper's.
+docs/benchmarks.md section 1 has every setting tried."""
 
 
 class BeadChain:

@@ -9,7 +9,7 @@ query between the cup and the beads) a point-to-point constraint ties the touche
 cup; releasing removes it.
 
 The motion is what makes the greedy oracle work (shared/reference/anchors.md): lift only a
-little (the object's ``ChainPhysics.lift_height``, 5 mm for the rope, 2 cm for the ring) at 1 mm
+little (the object's ``ChainPhysics.lift_height``, 3 cm for the rope, 2 cm for the ring) at 1 mm
 per 240 Hz step, move at 2 mm per step, lower at 1 mm per step, then let the chain settle, stop
 as soon as it is still, and relax it if friction holds it stretched (``relax``).
 """
