@@ -99,6 +99,21 @@ def _friction_or_none(text: str) -> float | None:
     return None if text.lower() == "none" else float(text)
 
 
+PROBE_FLAGS: dict[str, tuple[type | object, str]] = {
+    "bead_friction": (float, "override the beads' lateral friction"),
+    "table_friction": (float, "override the table's lateral friction"),
+    "lift_height": (float, "override the carry lift height in metres"),
+    "settle_max_steps": (int, "override the settling cap in 240 Hz steps"),
+    "bead_half_height": (float, "half-height of the beads' collision boxes in metres, <= 0.005 (flat "
+                         "beads tip less)"),
+    "solver_iterations": (int, "the world's constraint-solver iterations"),
+    "constraint_max_force": (float, "newtons a bead-to-bead constraint may apply"),
+    "relax_friction": (_friction_or_none, "bead-on-table friction while a stretched chain relaxes after "
+                       "settling, or 'none' for no relaxation"),
+}
+"""``ChainPhysics`` fields this script can override, each a ``--field-name`` flag: its type, its help."""
+
+
 def histogram(lengths: list[int]) -> str:
     counts = np.bincount(np.asarray(lengths), minlength=MAX_ACTIONS + 1)
     return "\n".join(f"    {n:2d} | {'#' * int(c)} {int(c)}" for n, c in enumerate(counts) if c)
@@ -114,37 +129,15 @@ def main() -> None:
     parser.add_argument("--stability-seeds", type=int, default=1,
                         help="stability checks from seeds --seed, --seed + 1, ... (default 1): the worst "
                         "stretch is one extreme of a chaotic run and varies between seeds")
-    parser.add_argument("--bead-friction", type=float, default=None,
-                        help="probe: override the beads' lateral friction (default: the object's)")
-    parser.add_argument("--table-friction", type=float, default=None,
-                        help="probe: override the table's lateral friction (default: the object's)")
-    parser.add_argument("--lift-height", type=float, default=None,
-                        help="probe: override the carry lift height in metres (default: the object's)")
-    parser.add_argument("--settle-max-steps", type=int, default=None,
-                        help="probe: override the settling cap in 240 Hz steps (default: the object's)")
-    parser.add_argument("--bead-half-height", type=float, default=None,
-                        help="probe: half-height of the beads' collision boxes in metres, <= 0.005 "
-                        "(flat beads tip less; default: the object's)")
-    parser.add_argument("--solver-iterations", type=int, default=None,
-                        help="probe: the world's constraint-solver iterations (default: the object's)")
-    parser.add_argument("--constraint-max-force", type=float, default=None,
-                        help="probe: newtons a bead-to-bead constraint may apply (default: the object's)")
-    parser.add_argument("--relax-friction", type=_friction_or_none, default=...,
-                        help="probe: bead-on-table friction while a stretched chain relaxes after "
-                        "settling, or 'none' for no relaxation (default: the object's)")
+    for field, (kind, text) in PROBE_FLAGS.items():
+        parser.add_argument(f"--{field.replace('_', '-')}", dest=field, type=kind, default=...,
+                            help=f"probe: {text} (default: the object's)")
     args = parser.parse_args()
     if args.stability_seeds < 1:
         parser.error(f"--stability-seeds must be >= 1, got {args.stability_seeds}")
     # Probes of the per-object physics (docs/benchmarks.md section 1). The world is rebuilt from
     # gym_deformable.objects.PHYSICS on every reset, so overriding it here reaches every episode.
-    overrides = {name: value for name, value in (
-        ("bead_friction", args.bead_friction), ("table_friction", args.table_friction),
-        ("lift_height", args.lift_height), ("settle_max_steps", args.settle_max_steps),
-        ("bead_half_height", args.bead_half_height), ("solver_iterations", args.solver_iterations),
-        ("constraint_max_force", args.constraint_max_force))
-        if value is not None}
-    if args.relax_friction is not ...:
-        overrides["relax_friction"] = args.relax_friction
+    overrides = {field: getattr(args, field) for field in PROBE_FLAGS if getattr(args, field) is not ...}
     if overrides:
         from gym_deformable.objects import PHYSICS
 

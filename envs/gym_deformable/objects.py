@@ -77,27 +77,22 @@ class ChainPhysics:
     where the next had to go took 900 to come free (docs/benchmarks.md section 1)."""
 
     def __post_init__(self) -> None:
-        for name in ("bead_friction", "table_friction"):
+        for name in ("bead_friction", "table_friction", "constraint_max_force", "relax_tolerance"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if not 0.0 < self.lift_height <= 0.1:
             raise ValueError(f"lift_height must be in (0, 0.1] metres, got {self.lift_height}")
-        if self.settle_max_steps < 10:
-            raise ValueError(f"settle_max_steps must be >= 10, got {self.settle_max_steps}")
         if not 0.0 < self.bead_half_height <= BEAD_HALF_EXTENT:
             raise ValueError(
                 f"bead_half_height must be in (0, {BEAD_HALF_EXTENT}] metres, got {self.bead_half_height}"
             )
         if self.solver_iterations < 1:
             raise ValueError(f"solver_iterations must be >= 1, got {self.solver_iterations}")
-        if not self.constraint_max_force > 0.0:
-            raise ValueError(f"constraint_max_force must be > 0 newtons, got {self.constraint_max_force}")
         if self.relax_friction is not None and not self.relax_friction > 0.0:
             raise ValueError(f"relax_friction must be > 0 or None, got {self.relax_friction}")
-        if not self.relax_tolerance > 0.0:
-            raise ValueError(f"relax_tolerance must be > 0 metres, got {self.relax_tolerance}")
-        if self.relax_max_steps < 10:
-            raise ValueError(f"relax_max_steps must be >= 10, got {self.relax_max_steps}")
+        for name in ("settle_max_steps", "relax_max_steps"):
+            if getattr(self, name) < 10:
+                raise ValueError(f"{name} must be >= 10, got {getattr(self, name)}")
 
 
 PHYSICS: dict[str, ChainPhysics] = {
