@@ -205,19 +205,25 @@ def test_detector_export_and_reload(trained, tmp_path):
         GraphTransporterPolicy(config)
 
 
+def _evaluate_args(ckpt: Path, dataset: Path, out: Path, *extra: str) -> list[str]:
+    """``graph-transporter evaluate`` on the tiny dataset, one task per object, one env at a time."""
+    return [
+        "evaluate",
+        f"--policy.path={ckpt}",
+        f"--dataset.root={dataset}",
+        f"--dataset.repo_id={TINY_REPO_ID}",
+        f"--output-dir={out}",
+        "--eval-episodes=1",
+        "--eval-batch-size=1",
+        *extra,
+    ]
+
+
 def test_evaluate_command_measures_both_objects_and_resumes(trained, tiny_dataset, tmp_path, capsys):
     from lerobot_graph_transporter.cli import main as cli_main
 
     ckpt = trained / "checkpoints" / "last" / "pretrained_model"
-    args = [
-        "evaluate",
-        f"--policy.path={ckpt}",
-        f"--dataset.root={tiny_dataset}",
-        f"--dataset.repo_id={TINY_REPO_ID}",
-        f"--output-dir={tmp_path / 'evaluate'}",
-        "--eval-episodes=1",
-        "--eval-batch-size=1",
-    ]
+    args = _evaluate_args(ckpt, tiny_dataset, tmp_path / "evaluate")
     assert cli_main(args) == 0
     summary = json.loads((tmp_path / "evaluate" / "summary.json").read_text())
     for obj in ("rope", "ring"):
@@ -269,21 +275,44 @@ def test_evaluate_command_measures_both_objects_and_resumes(trained, tiny_datase
     assert "not a lerobot-eval folder" in capsys.readouterr().err
 
 
+def test_evaluate_objects_measures_only_those_and_compare_pairs_the_common_ones(
+    trained, tiny_dataset, tmp_path, capsys
+):
+    from lerobot_graph_transporter.cli import main as cli_main
+
+    ckpt = trained / "checkpoints" / "last" / "pretrained_model"
+    out = tmp_path / "evaluate"
+    out.mkdir()
+    # as on a dataset made with `generate --objects rope`: the imitation errors know no ring
+    rope_errors = {"rope": {"e_pick": 0.1, "e_place": 0.2, "n_frames": 3}}
+    (out / "imitation_test.json").write_text(json.dumps(rope_errors))
+    args = _evaluate_args(ckpt, tiny_dataset, out, "--objects", "ring")
+    assert cli_main(args) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["objects"] == ["ring"] and "rope" not in summary
+    assert summary["ring"]["n_tasks"] == 1 and "e_pick" not in summary["ring"]
+    assert not (out / "eval" / "rope").exists()
+    assert "| ring | n/a | n/a |" in capsys.readouterr().out
+    # compare pairs the objects every run measured, and says which it left out
+    both = dict(summary, rope={"episode_successes": [True]})
+    del both["objects"]
+    (tmp_path / "both.json").write_text(json.dumps(both))
+    assert cli_main(["compare", f"a={tmp_path / 'both.json'}", f"b={out / 'eval'}"]) == 0
+    captured = capsys.readouterr()
+    assert "| ring | b |" in captured.out and "| rope |" not in captured.out
+    assert "rope left out" in captured.err
+    rope_only = {"objects": ["rope"], "rope": {"episode_successes": [True]}}
+    (tmp_path / "rope.json").write_text(json.dumps(rope_only))
+    assert cli_main(["compare", f"a={tmp_path / 'rope.json'}", f"b={out / 'summary.json'}"]) == 2
+    assert "no object in common" in capsys.readouterr().err
+
+
 def test_evaluate_with_other_inference_masks_keeps_its_own_measurements(trained, tiny_dataset, tmp_path):
     from lerobot_graph_transporter.cli import main as cli_main
 
     ckpt = trained / "checkpoints" / "last" / "pretrained_model"
     out = tmp_path / "evaluate"
-    args = [
-        "evaluate",
-        f"--policy.path={ckpt}",
-        f"--dataset.root={tiny_dataset}",
-        f"--dataset.repo_id={TINY_REPO_ID}",
-        f"--output-dir={out}",
-        "--eval-episodes=1",
-        "--eval-batch-size=1",
-        "--policy.inference_masks=pick_only",
-    ]
+    args = _evaluate_args(ckpt, tiny_dataset, out, "--policy.inference_masks=pick_only")
     assert cli_main(args) == 0
     summary = json.loads((out / "summary_masks_pick_only.json").read_text())
     assert summary["inference_masks"] == "pick_only"

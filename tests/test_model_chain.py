@@ -238,3 +238,16 @@ def test_image_chains_take_the_links_setting():
         assert chain_action(current, goal, False, 24, links=links) is not None
     with pytest.raises(ValueError, match="links must be one of"):
         image_transfer(current, goal, False, 24, links="geodesic")
+
+
+def test_dilated_grows_a_mask_by_its_eight_neighbours_and_keeps_the_shape():
+    from lerobot_graph_transporter.model.chain import _dilated
+
+    mask = np.zeros((5, 6), dtype=bool)
+    mask[2, 3] = mask[0, 0] = True
+    grown = _dilated(mask)
+    assert grown.dtype == bool and grown.shape == mask.shape
+    expected = np.zeros_like(mask)
+    expected[1:4, 2:5] = True  # the inner pixel's 3x3 block
+    expected[0:2, 0:2] = True  # the corner's block, clipped at the border
+    assert np.array_equal(grown, expected)

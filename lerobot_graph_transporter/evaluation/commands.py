@@ -38,7 +38,6 @@ def _cmd_imitation(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from lerobot_graph_transporter.evaluation import lerobot_runs
     from lerobot_graph_transporter.evaluation.checkpoint import (
-        ENV_TASKS,
         eval_done,
         held_out_success,
         imitation_errors,
@@ -53,16 +52,17 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     overrides = InferenceOverrides.from_args(args)
     suffix = overrides.suffix()
     imitation_cache = args.output_dir / f"imitation_{args.split}{suffix}.json"
+    objects = tuple(dict.fromkeys(args.objects))
     if args.no_imitation and not imitation_cache.exists():  # success alone
-        errors: dict = {obj: {} for obj in ENV_TASKS}
+        errors: dict = {}
     elif not args.no_imitation and args.dataset_root is None:
         raise ValueError("--dataset.root is required for the imitation error (--no-imitation: success only)")
     else:  # measured, or read from the folder's cache (which needs no dataset)
         errors = imitation_errors(args.policy_path, args.dataset_root, args.dataset_repo_id, imitation_cache,
                                   split=args.split, device=args.device, overrides=overrides,
                                   threads=args.threads)
-    # Both objects' lerobot-eval runs, --jobs at a time (in turn with --jobs 1).
-    outs = {obj: args.output_dir / f"eval{suffix}" / obj for obj in ENV_TASKS}
+    # The objects' lerobot-eval runs, --jobs at a time (in turn with --jobs 1).
+    outs = {obj: args.output_dir / f"eval{suffix}" / obj for obj in objects}
     runs = {
         obj: lerobot_runs.thread_capped(
             held_out_success, checkpoint=args.policy_path, obj=obj, out=out, eval_episodes=args.eval_episodes,
@@ -73,7 +73,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     }
     pending = [obj for obj, out in outs.items() if not eval_done(out)]
     successes = lerobot_runs.side_by_side(runs, args.jobs, pending, "lerobot-eval", threads=args.threads)
-    measured = {obj: {**errors[obj], **successes[obj]} for obj in ENV_TASKS}
+    # A dataset without one of the objects (generate --objects) leaves its errors n/a.
+    measured = {obj: {**errors.get(obj, {}), **successes[obj]} for obj in objects}
     lines = [
         "| object | e_pick | e_place | success | 95 % CI | tasks | mean actions (successful) |",
         "|---|---|---|---|---|---|---|",
@@ -98,6 +99,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
                 **asdict(overrides),
                 "threads": args.threads,
                 "jobs": args.jobs,
+                "objects": list(objects),
                 **measured,
             },
             indent=2,
@@ -117,9 +119,10 @@ def load_run(label: str, path: Path) -> dict:
 
     if path.is_dir():
         infos = {obj: path / obj / "eval_info.json" for obj in OBJECTS}
-        missing = [str(p) for p in infos.values() if not p.is_file()]
-        if missing:
-            raise ValueError(f"{label}: {path} is not a lerobot-eval folder (missing {', '.join(missing)})")
+        infos = {obj: info for obj, info in infos.items() if info.is_file()}
+        if not infos:
+            wanted = " or ".join(str(path / obj / "eval_info.json") for obj in OBJECTS)
+            raise ValueError(f"{label}: {path} is not a lerobot-eval folder (no {wanted})")
         runs = {obj: summarize_eval(json.loads(p.read_text())) for obj, p in infos.items()}
         for obj, info in infos.items():
             if (fingerprint := recorded_fingerprint(info.parent)) is not None:
@@ -128,7 +131,7 @@ def load_run(label: str, path: Path) -> dict:
     if not path.is_file():
         raise ValueError(f"{label}: no such file or folder {path}")
     summary = json.loads(path.read_text())
-    for obj in OBJECTS:
+    for obj in summary.get("objects", OBJECTS):  # older summaries: both objects, always
         if "episode_successes" not in summary.get(obj, {}):
             raise ValueError(f"{label}: {path} has no per-task successes for {obj} (not a summary.json?)")
     return summary
@@ -155,6 +158,13 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     if len(runs) < 2:
         raise ValueError("compare needs at least two LABEL=PATH runs")
     (ref_label, ref), *others = runs.items()
+    # Objects measured by every run (evaluate --objects may have left one out).
+    objects = [obj for obj in OBJECTS if all(obj in run for run in runs.values())]
+    if not objects:
+        raise ValueError("the runs have no object in common (evaluate --objects): nothing to pair")
+    left_out = [obj for obj in OBJECTS if obj not in objects and any(obj in run for run in runs.values())]
+    if left_out:
+        print(f"note: {', '.join(left_out)} left out: not measured by every run", file=sys.stderr)
     for label, other in others:
         for key in ("seed", "eval_batch_size"):  # older summaries lack them; evaluate's defaults then
             if key in ref and key in other and ref[key] != other[key]:
@@ -164,7 +174,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     # Episodes made by different simulations (another pybullet or numpy build) are not the same
     # episodes, so task-by-task pairs mean less; said, not refused, as the tasks' seeds are the same.
     different = [
-        f"{label} on {obj}" for label, other in others for obj in OBJECTS
+        f"{label} on {obj}" for label, other in others for obj in objects
         if None not in (ref[obj].get("simulation_fingerprint"), other[obj].get("simulation_fingerprint"))
         and ref[obj]["simulation_fingerprint"] != other[obj]["simulation_fingerprint"]
     ]
@@ -182,7 +192,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         "| object | run | success | solved only by it | solved only by the reference | p |",
         "|---|---|---|---|---|---|",
     ]
-    for obj in OBJECTS:
+    for obj in objects:
         base = ref[obj]["episode_successes"]
         lines.append(f"| {obj} | {ref_label} (reference) | {sum(base)} / {len(base)} | | | |")
         for label, other in others:
@@ -396,16 +406,16 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--output", default=None, help="also write the errors as JSON here")
     p.set_defaults(handler=_cmd_imitation)
 
-    from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED
+    from lerobot_graph_transporter.evaluation.checkpoint import ENV_TASKS, EVAL_SEED
 
     p = sub.add_parser(
         "evaluate",
         help="imitation error and lerobot-eval success of one checkpoint, as reproduce measures them",
         description=(
-            "e_pick / e_place on a dataset split, then lerobot-eval on Rope-v0 and RopeRing-v0 over the "
-            "same held-out tasks reproduce uses (seeds from --seed on). Each part is kept in --output-dir "
-            "and reused, so an interrupted evaluation resumes; summary.json holds every number "
-            "(--no-imitation: success alone)."
+            "e_pick / e_place on a dataset split, then lerobot-eval on Rope-v0 and RopeRing-v0 (or the "
+            "--objects given) over the same held-out tasks reproduce uses (seeds from --seed on). Each "
+            "part is kept in --output-dir and reused, so an interrupted evaluation resumes; summary.json "
+            "holds every number (--no-imitation: success alone)."
         ),
     )
     p.add_argument("--policy.path", dest="policy_path", type=Path, required=True, help="checkpoint folder")
@@ -413,6 +423,13 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     add_inference_arguments(p)
     p.add_argument("--output-dir", type=Path, required=True, help="where the measurements are kept")
     p.add_argument("--eval-episodes", type=_positive_int, default=100, help="held-out tasks per object")
+    p.add_argument(
+        "--objects",
+        nargs="+",
+        choices=list(ENV_TASKS),
+        default=list(ENV_TASKS),
+        help="objects to measure (e.g. rope alone for a model trained on `generate --objects rope` data)",
+    )
     p.add_argument("--seed", type=int, default=EVAL_SEED, help="seed of the first held-out task")
     p.add_argument(
         "--eval-batch-size", type=_positive_int, default=2, help="envs lerobot-eval runs in parallel"
@@ -452,8 +469,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
             "Reads each run's per-task successes (the summary.json that evaluate writes, or a folder with "
             "lerobot-eval's rope/ and ring/ outputs, such as reproduce's eval/<model>) and prints, per "
             "object, each run against the first: the tasks only one of the two solved, and the exact "
-            "McNemar p-value of that split (small: unlikely to be chance). The runs must have met the "
-            "same held-out tasks (evaluate's and reproduce's defaults do). Example: graph-transporter "
+            "McNemar p-value of that split (small: unlikely to be chance), over the objects every run "
+            "measured. The runs must have met the same held-out tasks (evaluate's and reproduce's "
+            "defaults do). Example: graph-transporter "
             "compare graph=outputs/a/summary.json baseline=outputs/reproduce/eval/baseline"
         ),
     )

@@ -235,13 +235,11 @@ def object_pixels(image: np.ndarray) -> np.ndarray:
 def _dilated(mask: np.ndarray) -> np.ndarray:
     """``mask`` grown by one pixel (8-neighbourhood): the edges of the rope, antialiased or
     shaded below the threshold, count as on it."""
-    padded = np.pad(mask, 1)
-    height, width = mask.shape
-    out = np.zeros_like(mask)
-    for dr in range(3):
-        for dc in range(3):
-            out |= padded[dr : dr + height, dc : dc + width]
-    return out
+    import torch
+    import torch.nn.functional as F
+
+    grown = F.max_pool2d(torch.from_numpy(mask.astype(np.float32))[None], 3, stride=1, padding=1)
+    return grown[0].numpy() > 0
 
 
 def object_points(image: np.ndarray, count: int, mask: np.ndarray | None = None) -> np.ndarray:
