@@ -68,3 +68,34 @@ def test_runs_on_different_tasks_are_refused(tmp_path):
     assert bad.returncode != 0 and "other tasks" in bad.stderr
     malformed = subprocess.run([sys.executable, str(SCRIPT), "a"], capture_output=True, text=True)
     assert malformed.returncode != 0 and "LABEL=PATH" in malformed.stderr
+
+
+def test_sequence_lengths_are_broken_down_by_each_episodes_task_plan(tiny_dataset, tmp_path):
+    from lerobot_graph_transporter.demonstrations.generate import load_sidecar
+
+    script = SCRIPT.parent / "sequence_lengths_by_shape.py"
+    out = subprocess.run(
+        [sys.executable, str(script), str(tiny_dataset)], capture_output=True, text=True, check=True
+    ).stdout
+    shape_table, count_table = out.strip().split("\n\n")
+    episodes = load_sidecar(tiny_dataset)["episodes"]
+    for obj, task_id in (("rope", "gym_deformable/Rope-v0"), ("ring", "gym_deformable/RopeRing-v0")):
+        mine = [e for e in episodes if e["object"] == obj]
+        env = gym.make(task_id).unwrapped
+        plans = []
+        for e in mine:
+            env.reset(seed=e["seed"])
+            plans.append((env.task_plan.shape, env.task_plan.n_perturbations, e["n_actions"]))
+        env.close()
+        for shape in {p[0] for p in plans}:
+            lengths = [n for s, _, n in plans if s == shape]
+            row = f"| {obj} | {shape} | {len(lengths)} | {sum(lengths) / len(lengths):.2f} |"
+            assert row in shape_table, row
+        for count in {p[1] for p in plans}:
+            lengths = [n for _, c, n in plans if c == count]
+            assert f"| {obj} | {count:02d} | {len(lengths)} |" in count_table
+        assert sum(f"| {obj} |" in line for line in shape_table.splitlines()) == len({p[0] for p in plans})
+    empty = subprocess.run(
+        [sys.executable, str(script), str(tmp_path)], capture_output=True, text=True
+    )
+    assert empty.returncode != 0 and "not a dataset made by" in empty.stderr

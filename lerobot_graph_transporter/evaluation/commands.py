@@ -171,8 +171,9 @@ def _cmd_compare(args: argparse.Namespace) -> int:
                 raise ValueError(
                     f"{label} and {ref_label} ran on different tasks ({key} {other[key]} vs {ref[key]})"
                 )
-    # Episodes made by different simulations (another pybullet or numpy build) are not the same
-    # episodes, so task-by-task pairs mean less; said, not refused, as the tasks' seeds are the same.
+    # Episodes made by different simulations (another pybullet or numpy build, or other physics) are
+    # not the same episodes, so task-by-task pairs mean less; said, not refused, as the tasks' seeds
+    # are the same. The digest is the rope's: the rope's physics changed alone in the 28th session.
     different = [
         f"{label} on {obj}" for label, other in others for obj in objects
         if None not in (ref[obj].get("simulation_fingerprint"), other[obj].get("simulation_fingerprint"))
@@ -181,9 +182,10 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     if different:
         print(
             f"warning: {', '.join(different)} ran on another simulation build than {ref_label} "
-            "(simulation_fingerprint differs): the same seeds gave different episodes, so the pairs "
-            "below compare two draws per task, not one episode "
-            "(docs/design.md, 'Reproducible across installs')",
+            "(simulation_fingerprint differs: another pybullet or numpy build, or the earlier rope "
+            "physics): the same seeds likely gave different episodes, so the pairs below compare two draws "
+            "per task, not one episode (docs/design.md, 'Reproducible across installs'; the digest "
+            "is the rope's, so ring pairs across the rope's physics change are one episode still)",
             file=sys.stderr,
         )
     lines = [
