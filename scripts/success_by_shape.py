@@ -70,6 +70,7 @@ def task_sets(runs: list[dict], default_seed: int) -> list[tuple[str, int, int]]
         (obj, int(r.get("seed", default_seed)), len(r[obj]["episode_successes"]))
         for r in runs
         for obj in OBJECTS
+        if obj in r  # evaluate --objects may have measured one object only
     )
 
 
@@ -87,7 +88,7 @@ def shape_table(groups: dict[str, list[dict]], default_seed: int = EVAL_SEED) ->
         "| object | goal shape | tasks | " + " | ".join(groups) + " |",
         "|---|---|---|" + "---|" * len(groups),
     ]
-    for obj in OBJECTS:
+    for obj in (obj for obj in OBJECTS if all(obj in run for run in first_runs)):
         counts = {label: shape_counts(obj, runs, default_seed) for label, runs in groups.items()}
         tasks = counts[first][1]
         for shape in sorted(tasks):

@@ -99,3 +99,16 @@ def test_sequence_lengths_are_broken_down_by_each_episodes_task_plan(tiny_datase
         [sys.executable, str(script), str(tmp_path)], capture_output=True, text=True
     )
     assert empty.returncode != 0 and "not a dataset made by" in empty.stderr
+
+
+def test_a_run_of_one_object_gets_that_objects_rows_only(tmp_path):
+    path = tmp_path / "rope_only.json"
+    rope = {"episode_successes": [True, False]}
+    path.write_text(json.dumps({"seed": 100000, "objects": ["rope"], "rope": rope}))
+    out = subprocess.run(
+        [sys.executable, str(SCRIPT), f"rope={path}"], capture_output=True, text=True, check=True
+    ).stdout
+    rows = [line for line in out.splitlines() if line.startswith("| r")]
+    assert rows and all(line.startswith("| rope |") for line in rows)
+    shapes = Counter(_shapes("gym_deformable/Rope-v0", range(100000, 100002)))
+    assert sum(int(line.split("|")[3]) for line in rows) == sum(shapes.values()) == 2
