@@ -20,14 +20,13 @@ from __future__ import annotations
 
 import argparse
 
-from lerobot_graph_transporter.evaluation.commands import load_group
+from lerobot_graph_transporter.evaluation.commands import common_objects, load_group
 from lerobot_graph_transporter.evaluation.metrics import (
     fisher_exact_p,
     mcnemar_exact_p,
     paired_success,
     wilson_interval,
 )
-from lerobot_graph_transporter.evaluation.results import OBJECTS
 
 
 def pooled_table(groups: dict[str, list[dict]]) -> str:
@@ -38,7 +37,7 @@ def pooled_table(groups: dict[str, list[dict]]) -> str:
         "| object | group | runs | success | 95 % CI | paired gained / lost, p | unpaired Fisher p |",
         "|---|---|---|---|---|---|---|",
     ]
-    for obj in OBJECTS:
+    for obj in common_objects([run for runs in groups.values() for run in runs]):
         ref_ok = [r[obj]["episode_successes"] for r in ref_runs]
         ref_s, ref_n = sum(map(sum, ref_ok)), sum(map(len, ref_ok))
         for label, runs in [(ref_label, ref_runs), *others]:
@@ -70,7 +69,10 @@ def main() -> None:
     groups = dict(load_group(g) for g in args.groups)
     if len(groups) < 2:
         parser.error("need at least two groups")
-    print(pooled_table(groups))
+    try:
+        print(pooled_table(groups))
+    except ValueError as err:
+        parser.error(str(err))
 
 
 if __name__ == "__main__":

@@ -557,6 +557,15 @@ def test_pool_seeds_script_pools_runs_and_pairs_them_run_by_run(tmp_path):
     assert f"| ring | other | 1 | 0 / 4 (0.0 %) | 0-49 % |  | {fisher_exact_p(0, 4, 8, 8):.3g} |" in out
     bad = subprocess.run([sys.executable, str(script), "new"], capture_output=True, text=True)
     assert bad.returncode != 0 and "LABEL=PATH" in bad.stderr
+    # a run of the rope alone (evaluate --objects rope): the rope is pooled, the ring said left out
+    rope_only = tmp_path / "rope_only.json"
+    rope_only.write_text(json.dumps({"objects": ["rope"], "rope": {"episode_successes": [t, f, f, f]}}))
+    one = subprocess.run(
+        [sys.executable, str(script), f"new={','.join(new)}", f"rope={rope_only}"],
+        capture_output=True, text=True, check=True,
+    )
+    assert "| rope | rope | 1 | 1 / 4 (25.0 %) |" in one.stdout and "| ring |" not in one.stdout
+    assert "ring left out" in one.stderr
 
 
 def test_side_by_side_gives_runs_already_done_no_share_of_the_cores(monkeypatch, tmp_path):

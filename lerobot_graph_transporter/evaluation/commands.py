@@ -137,6 +137,19 @@ def load_run(label: str, path: Path) -> dict:
     return summary
 
 
+def common_objects(runs: list[dict]) -> list[str]:
+    """The objects every run measured (``evaluate --objects`` may leave one out), in OBJECTS' order."""
+    from lerobot_graph_transporter.evaluation.results import OBJECTS
+
+    objects = [obj for obj in OBJECTS if all(obj in run for run in runs)]
+    if not objects:
+        raise ValueError("the runs have no object in common (evaluate --objects): nothing to pair")
+    left_out = [obj for obj in OBJECTS if obj not in objects and any(obj in run for run in runs)]
+    if left_out:
+        print(f"note: {', '.join(left_out)} left out: not measured by every run", file=sys.stderr)
+    return objects
+
+
 def load_group(text: str) -> tuple[str, list[dict]]:
     """``LABEL=PATH[,PATH...]`` -> (label, one ``load_run`` per path): runs pooled as one group."""
     label, sep, paths = text.partition("=")
@@ -147,7 +160,6 @@ def load_group(text: str) -> tuple[str, list[dict]]:
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     from lerobot_graph_transporter.evaluation.metrics import paired_success
-    from lerobot_graph_transporter.evaluation.results import OBJECTS
 
     runs: dict[str, dict] = {}
     for run in args.runs:
@@ -158,13 +170,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     if len(runs) < 2:
         raise ValueError("compare needs at least two LABEL=PATH runs")
     (ref_label, ref), *others = runs.items()
-    # Objects measured by every run (evaluate --objects may have left one out).
-    objects = [obj for obj in OBJECTS if all(obj in run for run in runs.values())]
-    if not objects:
-        raise ValueError("the runs have no object in common (evaluate --objects): nothing to pair")
-    left_out = [obj for obj in OBJECTS if obj not in objects and any(obj in run for run in runs.values())]
-    if left_out:
-        print(f"note: {', '.join(left_out)} left out: not measured by every run", file=sys.stderr)
+    objects = common_objects(list(runs.values()))
     for label, other in others:
         for key in ("seed", "eval_batch_size"):  # older summaries lack them; evaluate's defaults then
             if key in ref and key in other and ref[key] != other[key]:
