@@ -301,7 +301,10 @@ def test_evaluate_objects_measures_only_those_and_compare_pairs_the_common_ones(
     captured = capsys.readouterr()
     assert "| ring | b |" in captured.out and "| rope |" not in captured.out
     assert "rope left out" in captured.err
-    rope_only = {"objects": ["rope"], "rope": {"episode_successes": [True]}}
+    rope_only = {"rope": {"episode_successes": [True]}}  # an older file of one object, no "objects"
+    (tmp_path / "rope2.json").write_text(json.dumps(rope_only))
+    assert cli_main(["compare", f"a={tmp_path / 'rope2.json'}", f"b={tmp_path / 'both.json'}"]) == 0
+    assert "| rope | b | 1 / 1 |" in capsys.readouterr().out
     (tmp_path / "rope.json").write_text(json.dumps(rope_only))
     assert cli_main(["compare", f"a={tmp_path / 'rope.json'}", f"b={out / 'summary.json'}"]) == 2
     assert "no object in common" in capsys.readouterr().err

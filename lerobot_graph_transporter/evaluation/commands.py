@@ -131,7 +131,9 @@ def load_run(label: str, path: Path) -> dict:
     if not path.is_file():
         raise ValueError(f"{label}: no such file or folder {path}")
     summary = json.loads(path.read_text())
-    for obj in summary.get("objects", OBJECTS):  # older summaries: both objects, always
+    # evaluate records its objects; older files hold both, or one (the chain controller's rope)
+    objects = summary.get("objects") or [obj for obj in OBJECTS if obj in summary] or list(OBJECTS)
+    for obj in objects:
         if "episode_successes" not in summary.get(obj, {}):
             raise ValueError(f"{label}: {path} has no per-task successes for {obj} (not a summary.json?)")
     return summary
