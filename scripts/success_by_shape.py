@@ -23,7 +23,7 @@ from collections import Counter
 from functools import cache
 
 from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED
-from lerobot_graph_transporter.evaluation.commands import load_group
+from lerobot_graph_transporter.evaluation.commands import common_objects, load_group
 from lerobot_graph_transporter.evaluation.results import OBJECTS
 
 TASK_IDS = {"rope": "gym_deformable/Rope-v0", "ring": "gym_deformable/RopeRing-v0"}
@@ -88,7 +88,7 @@ def shape_table(groups: dict[str, list[dict]], default_seed: int = EVAL_SEED) ->
         "| object | goal shape | tasks | " + " | ".join(groups) + " |",
         "|---|---|---|" + "---|" * len(groups),
     ]
-    for obj in (obj for obj in OBJECTS if all(obj in run for run in first_runs)):
+    for obj in common_objects(first_runs):
         counts = {label: shape_counts(obj, runs, default_seed) for label, runs in groups.items()}
         tasks = counts[first][1]
         for shape in sorted(tasks):
