@@ -34,7 +34,9 @@ def task_plans(episodes: list[dict]) -> list[tuple[str, int]]:
     try:
         for episode in tqdm(episodes, desc="task plans (env resets)"):
             obj = episode["object"]
-            env = envs.get(obj) or envs.setdefault(obj, DeformableEnv(obj, obs_type="state"))
+            if obj not in envs:
+                envs[obj] = DeformableEnv(obj, obs_type="state")
+            env = envs[obj]
             env.reset(seed=int(episode["seed"]))
             plans.append((env.task_plan.shape, int(env.task_plan.n_perturbations)))
     finally:
@@ -46,7 +48,7 @@ def task_plans(episodes: list[dict]) -> list[tuple[str, int]]:
 def length_rows(lengths: dict[tuple[str, str], list[int]]) -> list[str]:
     lo, hi = IN_PAPER_RANGE
     rows = []
-    for (obj, group), values in sorted(lengths.items(), key=lambda kv: (kv[0][0], str(kv[0][1]))):
+    for (obj, group), values in sorted(lengths.items()):
         a = np.asarray(values)
         share = float(((a >= lo) & (a <= hi)).mean())
         rows.append(f"| {obj} | {group} | {len(a)} | {a.mean():.2f} | {np.median(a):g} | {share:.0%} |")

@@ -106,7 +106,8 @@ PHYSICS: dict[str, ChainPhysics] = {
 every result depend on these). The rope lies on a rough table (bead on table 4.0) and has flat
 beads (4 mm thick, so a pulled bead tips onto an edge less often): more of it stays where it lies
 while one bead is carried (3 cm up, within Deformable Ravens' 2-4 cm), so one move undoes less of
-a deformation and the oracle's sequences follow the paper's (mostly 4..19 actions). Friction that
+a deformation (the oracle's sequences: 55 % in 4..19 on 100 tasks, 46 % on 1,200, where the goal
+shape, not the physics, sets the length; docs/benchmarks.md section 1). Friction that
 rough leaves the chain held stretched after settling, so it relaxes (``relax_friction``), and its
 constraints are capped at 30 N (100 N pulled a bead through the table). The ring keeps the
 earlier physics, friction 1.0 and a 2 cm lift (with 0.5 the dragged chain slid and the oracle
