@@ -272,3 +272,20 @@ def test_shards_merge_with_lerobots_aggregation(tmp_path, tiny_plan, tiny_datase
     generate(overlapping, TINY_REPO_ID, tiny_plan, workers=1, task_range="1:2", progress=False)
     with pytest.raises(ValueError, match="overlap"):
         merge([a, overlapping], tmp_path / "again", "test/again")
+
+
+def test_episodes_into_a_closed_pipe_exits_quietly(tiny_dataset):
+    """``graph-transporter episodes ... | head`` closes the pipe early: no traceback, the shell's
+    usual status for SIGPIPE (141), as other command-line tools."""
+    import subprocess
+    import sys
+
+    child = subprocess.Popen(
+        [sys.executable, "-m", "lerobot_graph_transporter.cli", "episodes", "--root", str(tiny_dataset)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    child.stdout.close()  # the reader goes away before the command has imported, let alone printed
+    err = child.stderr.read().decode()
+    assert child.wait(timeout=120) == 141, err
+    assert "Traceback" not in err and "BrokenPipeError" not in err

@@ -308,6 +308,12 @@ def test_evaluate_objects_measures_only_those_and_compare_pairs_the_common_ones(
     (tmp_path / "rope.json").write_text(json.dumps(rope_only))
     assert cli_main(["compare", f"a={tmp_path / 'rope.json'}", f"b={out / 'summary.json'}"]) == 2
     assert "no object in common" in capsys.readouterr().err
+    # the other object measured later in the same folder: the summary holds both, the ring's unchanged
+    assert cli_main(_evaluate_args(ckpt, tiny_dataset, out, "--objects", "rope")) == 0
+    assert "ring: kept from an earlier run" in capsys.readouterr().out
+    merged = json.loads((out / "summary.json").read_text())
+    assert merged["objects"] == ["rope", "ring"] and merged["ring"] == summary["ring"]
+    assert merged["rope"]["n_tasks"] == 1 and merged["rope"]["e_pick"] == 0.1
 
 
 def test_evaluate_with_other_inference_masks_keeps_its_own_measurements(trained, tiny_dataset, tmp_path):

@@ -38,6 +38,7 @@ def _cmd_imitation(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from lerobot_graph_transporter.evaluation import lerobot_runs
     from lerobot_graph_transporter.evaluation.checkpoint import (
+        ENV_TASKS,
         eval_done,
         held_out_success,
         imitation_errors,
@@ -73,6 +74,20 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     }
     pending = [obj for obj, out in outs.items() if not eval_done(out)]
     successes = lerobot_runs.side_by_side(runs, args.jobs, pending, "lerobot-eval", threads=args.threads)
+    # An object measured in this folder by an earlier run (same setting, same number of tasks)
+    # stays in summary.json: ``--objects rope`` then ``--objects ring`` sums up both, as one run would.
+    for obj in (o for o in ENV_TASKS if o not in objects):
+        out = args.output_dir / f"eval{suffix}" / obj
+        if not eval_done(out):
+            continue
+        try:
+            successes[obj] = held_out_success(args.policy_path, obj, out, args.eval_episodes, seed=args.seed,
+                                              progress=False, overrides=overrides)
+        except ValueError as err:  # another --eval-episodes: not the same measurement
+            print(f"{obj}: the earlier run in {out} is left out of the summary ({err})", file=sys.stderr)
+            continue
+        objects += (obj,)
+        print(f"{obj}: kept from an earlier run in {out}", flush=True)
     # A dataset without one of the objects (generate --objects) leaves its errors n/a.
     measured = {obj: {**errors.get(obj, {}), **successes[obj]} for obj in objects}
     lines = [
@@ -425,7 +440,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
             "e_pick / e_place on a dataset split, then lerobot-eval on Rope-v0 and RopeRing-v0 (or the "
             "--objects given) over the same held-out tasks reproduce uses (seeds from --seed on). Each "
             "part is kept in --output-dir and reused, so an interrupted evaluation resumes; summary.json "
-            "holds every number (--no-imitation: success alone)."
+            "holds every number (--no-imitation: success alone), for the --objects given and any other "
+            "object measured in the same folder before with the same setting and number of tasks."
         ),
     )
     p.add_argument("--policy.path", dest="policy_path", type=Path, required=True, help="checkpoint folder")
