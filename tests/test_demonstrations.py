@@ -277,9 +277,6 @@ def test_shards_merge_with_lerobots_aggregation(tmp_path, tiny_plan, tiny_datase
 def test_episodes_into_a_closed_pipe_exits_quietly(tiny_dataset):
     """``graph-transporter episodes ... | head`` closes the pipe early: no traceback, the shell's
     usual status for SIGPIPE (141), as other command-line tools."""
-    import subprocess
-    import sys
-
     child = subprocess.Popen(
         [sys.executable, "-m", "lerobot_graph_transporter.cli", "episodes", "--root", str(tiny_dataset)],
         stdout=subprocess.PIPE,
