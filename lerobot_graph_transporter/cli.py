@@ -30,6 +30,15 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--repo-id", default=DEFAULT_REPO_ID, help="dataset repo id (user/name)")
     p.add_argument("--tasks-per-object", type=int, default=500, help="tasks for each object")
     p.add_argument("--objects", nargs="+", default=["rope", "ring"], choices=["rope", "ring"], help="objects")
+    p.add_argument(
+        "--goal-shapes",
+        nargs="+",
+        default=None,
+        metavar="SHAPE",
+        help="draw the goals from these shapes only, each object from its own (rope: line L V N random; "
+        "ring: circle square moved random), e.g. `--objects rope --goal-shapes N` for extra data on one "
+        "kind of goal, to `merge` with a full dataset (default: the paper's mix)",
+    )
     p.add_argument("--seed", type=int, default=0, help="base seed: same seed, same dataset")
     p.add_argument("--val-fraction", type=float, default=0.1, help="share of tasks held out for val")
     p.add_argument("--test-fraction", type=float, default=0.1, help="share held out for test")
@@ -74,6 +83,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         test_fraction=args.test_fraction,
         behaviour_policy=None if args.policy_path is None else str(args.policy_path),
         oracle_share=args.oracle_share,
+        goal_shapes=None if args.goal_shapes is None else tuple(args.goal_shapes),
         **InferenceOverrides.from_args(args).given(),
     )
     _check_repo_id(args.repo_id)

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import gymnasium as gym
 from gym_deformable.camera import IMAGE_SIZE
 from gym_deformable.state import ENV_STATE_DIM
+from gym_deformable.tasks import goal_shapes_for
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.envs.utils import FreezeAfterEpisodeEnd
@@ -22,12 +23,16 @@ class DeformableEnvConfig(EnvConfig):
     """``lerobot-eval --env.type=deformable --env.task=Rope-v0`` (or ``RopeRing-v0``).
 
     The gym id is ``gym_deformable/<task>``; LeRobot imports ``gym_deformable`` when needed.
-    ``episode_length`` is the paper's budget of 20 pick-and-place actions.
+    ``episode_length`` is the paper's budget of 20 pick-and-place actions. ``goal_shapes``
+    (``--env.goal_shapes='[N]'``) draws the goals from those of the object's shapes only (rope:
+    line, L, V, N, random; ring: circle, square, moved, random), to measure one kind of goal on
+    its own; left out, the paper's mix and the usual held-out tasks.
     """
 
     task: str | None = "Rope-v0"
     fps: int = 2
     episode_length: int = 20
+    goal_shapes: list[str] | None = None
     render_mode: str = "rgb_array"
     features: dict[str, PolicyFeature] = field(
         default_factory=lambda: {
@@ -52,6 +57,8 @@ class DeformableEnvConfig(EnvConfig):
                 raise ValueError(f"--env.task must be one of {TASKS}, got {self.task!r}")
             if self.episode_length < 1:
                 raise ValueError(f"--env.episode_length must be >= 1, got {self.episode_length}")
+            if self.goal_shapes is not None:
+                goal_shapes_for(self.task == "RopeRing-v0", self.goal_shapes)
 
     @property
     def package_name(self) -> str:
@@ -59,7 +66,10 @@ class DeformableEnvConfig(EnvConfig):
 
     @property
     def gym_kwargs(self) -> dict:
-        return {"render_mode": self.render_mode, "max_episode_steps": self.episode_length}
+        kwargs: dict = {"render_mode": self.render_mode, "max_episode_steps": self.episode_length}
+        if self.goal_shapes is not None:
+            kwargs["goal_shapes"] = list(self.goal_shapes)
+        return kwargs
 
     def create_envs(
         self, n_envs: int, use_async_envs: bool = False

@@ -189,6 +189,10 @@ def dataset_card_kwargs(root: Path) -> dict:
     made_with = (
         f"`graph-transporter generate --tasks-per-object {plan['tasks_per_object']} --seed {plan['seed']}`"
     )
+    if plan.get("objects") and list(plan["objects"]) != ["rope", "ring"]:
+        made_with += f" --objects {' '.join(plan['objects'])}"
+    if plan.get("goal_shapes"):
+        made_with += f" --goal-shapes {' '.join(plan['goal_shapes'])}"
     if plan.get("behaviour_policy"):
         made_with += f" --policy.path {plan['behaviour_policy']} (DAgger rollouts labelled by the oracle)"
     if sidecar.get("sources"):

@@ -30,18 +30,26 @@ TASK_IDS = {"rope": "gym_deformable/Rope-v0", "ring": "gym_deformable/RopeRing-v
 
 
 @cache
-def _env(obj: str):
+def _env(obj: str, goal_shapes: tuple[str, ...] | None = None):
     import gym_deformable  # noqa: F401  (registers the ids)
     import gymnasium as gym
 
-    return gym.make(TASK_IDS[obj]).unwrapped
+    kwargs = {} if goal_shapes is None else {"goal_shapes": list(goal_shapes)}
+    return gym.make(TASK_IDS[obj], **kwargs).unwrapped
 
 
 @cache
-def goal_shape(obj: str, seed: int) -> str:
-    env = _env(obj)
+def goal_shape(obj: str, seed: int, goal_shapes: tuple[str, ...] | None = None) -> str:
+    """The goal shape of the task at ``seed``, drawn as the evaluation drew it (``evaluate
+    --goal-shapes`` runs draw from their shapes only)."""
+    env = _env(obj, goal_shapes)
     env.reset(seed=seed)
     return env.task_plan.shape
+
+
+def _shapes_of(run: dict, obj: str) -> tuple[str, ...] | None:
+    shapes = run[obj].get("goal_shapes")
+    return None if shapes is None else tuple(shapes)
 
 
 def shape_counts(obj: str, runs: list[dict], default_seed: int) -> tuple[Counter, Counter]:
@@ -50,7 +58,7 @@ def shape_counts(obj: str, runs: list[dict], default_seed: int) -> tuple[Counter
     for run in runs:
         seed = int(run.get("seed", default_seed))
         for i, ok in enumerate(run[obj]["episode_successes"]):
-            shape = goal_shape(obj, seed + i)
+            shape = goal_shape(obj, seed + i, _shapes_of(run, obj))
             tasks[shape] += 1
             solved[shape] += bool(ok)
     return solved, tasks
@@ -60,17 +68,21 @@ def _learn_shapes(runs: list[dict], default_seed: int) -> None:
     """Reset the env once per task up front, with a progress bar (about a minute per 200)."""
     from tqdm.auto import tqdm
 
-    tasks = [(obj, seed + i) for obj, seed, n in task_sets(runs, default_seed) for i in range(n)]
-    for obj, seed in tqdm(tasks, desc="goal shapes (env resets)"):
-        goal_shape(obj, seed)
+    sets = task_sets(runs, default_seed)
+    tasks = [(obj, seed + i, shapes) for obj, seed, n, shapes in sets for i in range(n)]
+    for obj, seed, shapes in tqdm(tasks, desc="goal shapes (env resets)"):
+        goal_shape(obj, seed, shapes)
 
 
-def task_sets(runs: list[dict], default_seed: int) -> list[tuple[str, int, int]]:
+def task_sets(runs: list[dict], default_seed: int) -> list[tuple[str, int, int, tuple[str, ...] | None]]:
     return sorted(
-        (obj, int(r.get("seed", default_seed)), len(r[obj]["episode_successes"]))
-        for r in runs
-        for obj in OBJECTS
-        if obj in r  # evaluate --objects may have measured one object only
+        (
+            (obj, int(r.get("seed", default_seed)), len(r[obj]["episode_successes"]), _shapes_of(r, obj))
+            for r in runs
+            for obj in OBJECTS
+            if obj in r  # evaluate --objects may have measured one object only
+        ),
+        key=lambda t: (t[0], t[1], t[2], t[3] or ()),
     )
 
 
@@ -80,7 +92,7 @@ def shape_table(groups: dict[str, list[dict]], default_seed: int = EVAL_SEED) ->
     for label, runs in others:
         if task_sets(runs, default_seed) != task_sets(first_runs, default_seed):
             raise ValueError(
-                f"{label} ran on other tasks than {first} (first seeds and counts differ): "
+                f"{label} ran on other tasks than {first} (first seeds, counts or goal shapes differ): "
                 "per-shape rates of different task sets are not comparable"
             )
     _learn_shapes(first_runs, default_seed)

@@ -29,9 +29,13 @@ from lerobot_graph_transporter.demonstrations.plan import GenerationPlan
 
 
 def _load(root):
+    return _load_as(root, TINY_REPO_ID)
+
+
+def _load_as(root, repo_id):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    return LeRobotDataset(TINY_REPO_ID, root=root)
+    return LeRobotDataset(repo_id, root=root)
 
 
 def test_features_dtypes_and_shapes(tiny_dataset):
@@ -112,6 +116,35 @@ def test_replay_reproduces_recorded_images(tiny_dataset):
         obs, _, _, _, info = env.step(ds[i]["action"].numpy())
     assert info["is_success"]
     env.close()
+
+
+def test_goal_shapes_make_a_dataset_of_those_goals_alone(tmp_path):
+    """`generate --goal-shapes N`: every episode's goal is an N (its goal image is the N env's on
+    the episode's seed, not the usual env's), the plan and the dataset card say so."""
+    from gym_deformable.env import DeformableEnv
+
+    from lerobot_graph_transporter.hub import dataset_card_kwargs
+
+    root = tmp_path / "n_goals"
+    args = ["generate", "--root", str(root), "--repo-id", "test/n_goals", "--objects", "rope",
+            "--goal-shapes", "N", "--tasks-per-object", "2", "--val-fraction", "0", "--test-fraction", "0",
+            "--seed", "5", "--no-progress"]
+    assert cli_main(args) == 0
+    sidecar = load_sidecar(root)
+    assert sidecar["plan"]["goal_shapes"] == ["N"]
+    ds = _load_as(root, "test/n_goals")
+    shaped, usual = DeformableEnv("rope", goal_shapes=["N"]), DeformableEnv("rope")
+    for episode in sidecar["episodes"]:
+        first = int(ds.meta.episodes[episode["episode_index"]]["dataset_from_index"])
+        goal = (ds[first]["observation.images.goal"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+        obs, _ = shaped.reset(seed=episode["seed"])
+        assert shaped.task_plan.shape == "N" and np.array_equal(obs["pixels"]["goal"], goal)
+        obs, _ = usual.reset(seed=episode["seed"])
+        assert not np.array_equal(obs["pixels"]["goal"], goal)
+    shaped.close()
+    usual.close()
+    assert "--objects rope --goal-shapes N" in json.dumps(dataset_card_kwargs(root))
+    assert cli_main(args) == 0  # the same command again: complete, nothing redone
 
 
 def test_interrupted_run_resumes_to_the_same_dataset(tmp_path, monkeypatch, capsys, tiny_dataset, tiny_plan):

@@ -59,6 +59,8 @@ def test_plain_flags_work_without_a_config_file(tiny_dataset, tmp_path):
     [
         (["--policy.num_keypoints=0"], "GraphTransporterConfig: num_keypoints must be a positive integer"),
         (["--env.type=deformable", "--env.task=Rope-v9"], "DeformableEnvConfig: --env.task must be one of"),
+        (["--env.type=deformable", "--env.task=RopeRing-v0", "--env.goal_shapes=[N]"],
+         "DeformableEnvConfig: goal shapes must be a non-empty subset of the rope ring's"),
     ],
 )
 def test_lerobot_train_says_which_value_is_invalid(tmp_path, flags, reason):
@@ -76,6 +78,21 @@ def test_lerobot_train_says_which_value_is_invalid(tmp_path, flags, reason):
     assert run.returncode != 0
     assert reason in run.stderr, run.stderr[-3000:]
     assert not (tmp_path / "out").exists()
+
+
+def test_env_goal_shapes_flag_reaches_the_envs_lerobot_eval_makes():
+    """--env.goal_shapes as lerobot-eval's parser reads it; left out, the gym kwargs are as before."""
+    import draccus
+
+    from lerobot_graph_transporter.env_config import DeformableEnvConfig
+
+    assert "goal_shapes" not in DeformableEnvConfig().gym_kwargs
+    config = draccus.parse(DeformableEnvConfig, args=["--task=Rope-v0", "--goal_shapes=[V, N]"])
+    assert config.gym_kwargs["goal_shapes"] == ["V", "N"]
+    vec = config.create_envs(2)["deformable"][0]
+    vec.reset(seed=[1, 2])
+    assert [e.unwrapped.task_plan.shape in ("V", "N") for e in vec.envs] == [True, True]
+    vec.close()
 
 
 def test_lerobot_eval_runs_the_checkpoint(trained, tmp_path):
@@ -453,6 +470,47 @@ def test_evaluate_without_imitation_measures_success_alone(tmp_path, monkeypatch
     assert len(calls) == 1
     assert json.loads((tmp_path / "summary.json").read_text())["ring"]["e_place"] == 0.2
     assert "| rope | 0.100 | 0.200 | 50 % |" in capsys.readouterr().out
+
+
+def test_evaluate_goal_shapes_draws_other_tasks_into_their_own_folders(tmp_path, monkeypatch, capsys):
+    """--goal-shapes reaches lerobot-eval as --env.goal_shapes, keeps its episodes apart from the
+    usual tasks' (folders, summary, a record beside them) and compare refuses to pair the two."""
+    from lerobot_graph_transporter.cli import main as cli_main
+
+    commands = []
+
+    def fake_run_logged(cmd, log_path, echo, threads=None, label="", progress=None):
+        commands.append(cmd)
+        out = Path(next(a for a in cmd if a.startswith("--output_dir=")).split("=", 1)[1])
+        out.mkdir(parents=True)
+        metrics = {"successes": [True, False], "sum_rewards": [-3.0, -20.0]}
+        (out / "eval_info.json").write_text(json.dumps({"per_task": [{"metrics": metrics}]}))
+
+    monkeypatch.setattr(lerobot_runs, "_run_logged", fake_run_logged)
+    ckpt = _checkpoint_files(tmp_path / "ckpt")
+    args = ["evaluate", f"--policy.path={ckpt}", f"--output-dir={tmp_path}", "--eval-episodes=2",
+            "--no-imitation"]
+    assert cli_main([*args, "--objects", "rope"]) == 0
+    assert not any(a.startswith("--env.goal_shapes") for a in commands[-1])
+    assert cli_main([*args, "--objects", "rope", "--goal-shapes", "V", "N"]) == 0
+    assert "--env.goal_shapes=[V,N]" in commands[-1]  # the rope's own order, however spelled
+    summary = json.loads((tmp_path / "summary_goal_shapes_V_N.json").read_text())
+    assert summary["goal_shapes"] == {"rope": ["V", "N"]} and summary["rope"]["goal_shapes"] == ["V", "N"]
+    beside = tmp_path / "eval_goal_shapes_V_N" / "rope" / "goal_shapes.json"
+    assert json.loads(beside.read_text()) == ["V", "N"]
+    assert json.loads((tmp_path / "summary.json").read_text())["rope"]["goal_shapes"] is None
+    capsys.readouterr()
+    for other in (tmp_path / "summary_goal_shapes_V_N.json", tmp_path / "eval_goal_shapes_V_N"):
+        assert cli_main(["compare", f"a={tmp_path / 'summary.json'}", f"b={other}"]) == 2
+        assert "different rope tasks (goal shapes ['V', 'N'] vs all" in capsys.readouterr().err
+    # a folder of other shapes is never reused as these
+    beside.write_text('["N"]')
+    assert cli_main([*args, "--objects", "rope", "--goal-shapes", "N", "V"]) == 2
+    assert "holds tasks of goal shapes ['N'], not ['V', 'N']" in capsys.readouterr().err
+    # a shape the object does not have is refused before anything runs
+    n_runs = len(commands)
+    assert cli_main([*args, "--goal-shapes", "N"]) == 2
+    assert "none of the ring's shapes" in capsys.readouterr().err and len(commands) == n_runs
 
 
 def test_logged_runs_get_their_thread_cap_and_label(tmp_path, capsys):

@@ -11,7 +11,7 @@ import pytest
 from gym_deformable.camera import WORKSPACE_BOUNDS
 from gym_deformable.env import DeformableEnv
 from gym_deformable.state import unpack_environment_state
-from gym_deformable.tasks import ring_template, rope_template
+from gym_deformable.tasks import ROPE_SHAPES, ring_template, rope_template
 from gymnasium.utils.env_checker import check_env
 
 INFO_KEYS = {"is_success", "distance", "distance_px", "pick_succeeded", "action_clipped",
@@ -50,6 +50,32 @@ def test_gym_make_registration() -> None:
         assert unpack_environment_state(obs["environment_state"])[0].shape == (n, 2)
         assert env.observation_space.contains(obs)
         env.close()
+
+
+def test_goal_shapes_draw_only_those_goals_and_all_of_them_are_the_default() -> None:
+    """A subset draws its goals from those shapes alone; all shapes, in any order, give the same
+    tasks per seed as no subset (so the usual held-out tasks stay what they were)."""
+    plain = DeformableEnv("rope", obs_type="state")
+    every = DeformableEnv("rope", obs_type="state", goal_shapes=tuple(reversed(ROPE_SHAPES)))
+    only = DeformableEnv("rope", obs_type="state", goal_shapes=["N"])
+    seen = set()
+    for seed in range(8):
+        plain.reset(seed=seed)
+        every.reset(seed=seed)
+        only.reset(seed=seed)
+        seen.add(plain.task_plan.shape)
+        assert every.task_plan.shape == plain.task_plan.shape
+        np.testing.assert_array_equal(every.goal_xy, plain.goal_xy)
+        assert only.task_plan.shape == "N"
+    assert len(seen) > 1  # the plain env did draw other shapes on these seeds
+    env = gym.make("gym_deformable/RopeRing-v0", goal_shapes=["square"])
+    env.reset(seed=0)
+    assert env.unwrapped.task_plan.shape == "square"
+    for env_ in (plain, every, only, env):
+        env_.close()
+    for obj, bad in (("ring", ["N"]), ("rope", []), ("rope", ["n"])):
+        with pytest.raises(ValueError, match="goal shapes must be a non-empty subset"):
+            DeformableEnv(obj, obs_type="state", goal_shapes=bad)
 
 
 def test_check_env(rope_env: DeformableEnv) -> None:

@@ -75,6 +75,26 @@ def test_plan_json_round_trip(tmp_path):
     assert GenerationPlan.load(tmp_path / "plan.json") == plan
 
 
+def test_goal_shapes_go_to_the_objects_that_have_them():
+    """Each object's tasks carry its own share of --goal-shapes; a default plan's JSON is unchanged
+    (so older staging folders still resume), a shaped one round-trips, and mistakes are refused."""
+    plan = GenerationPlan(tasks_per_object=3, goal_shapes=("square", "N", "random"))
+    shapes = {t.object: t.goal_shapes for t in plan.tasks()}
+    assert shapes == {"rope": ("N", "random"), "ring": ("square", "random")}
+    assert GenerationPlan.from_json(json.loads(json.dumps(plan.to_json()))) == plan
+    assert "goal_shapes" not in GenerationPlan().to_json()
+    assert all(t.goal_shapes is None for t in GenerationPlan(tasks_per_object=3).tasks())
+    # same seeds either way: the shapes change what each seed draws, not which seeds
+    assert [t.seed for t in plan.tasks()] == [t.seed for t in GenerationPlan(tasks_per_object=3).tasks()]
+    for kwargs, reason in (
+        ({"goal_shapes": ("N",)}, "none of the ring's shapes"),
+        ({"goal_shapes": ("N", "star"), "objects": ("rope",)}, r"\['star'\] belong to none"),
+        ({"goal_shapes": ()}, "at least one shape"),
+    ):
+        with pytest.raises(ValueError, match=reason):
+            GenerationPlan(**kwargs)
+
+
 def test_parse_range():
     assert parse_range(None, 10) == range(10)
     assert parse_range("2:5", 10) == range(2, 5)

@@ -53,6 +53,36 @@ def test_successes_are_counted_per_goal_shape_of_each_tasks_seed(tmp_path):
             assert f"| {obj} | {shape} | {n} | {solved[shape]} ({solved[shape] / n:.0%}) |" in rows
 
 
+def test_a_run_on_some_goal_shapes_is_counted_on_those_shapes(tmp_path):
+    """An `evaluate --goal-shapes V N` summary: its tasks are the shaped env's draws on the seeds,
+    so the script counts them there (a plain env's shapes would be other ones), and it refuses to
+    set that run beside one on the usual tasks."""
+    ok = [True, False, True, True]
+    path = tmp_path / "shaped.json"
+    rope = {"episode_successes": ok, "goal_shapes": ["V", "N"]}
+    path.write_text(json.dumps({"seed": 100000, "rope": rope}))
+    out = subprocess.run(
+        [sys.executable, str(SCRIPT), f"shaped={path}"], capture_output=True, text=True, check=True
+    ).stdout
+    env = gym.make("gym_deformable/Rope-v0", goal_shapes=["V", "N"]).unwrapped
+    shapes = []
+    for seed in range(100000, 100004):
+        env.reset(seed=seed)
+        shapes.append(env.task_plan.shape)
+    env.close()
+    tasks, solved = Counter(shapes), Counter(s for s, good in zip(shapes, ok, strict=True) if good)
+    rows = [line for line in out.splitlines() if line.startswith("| rope |")]
+    assert set(tasks) <= {"V", "N"} and len(rows) == len(tasks)
+    for shape, n in tasks.items():
+        assert f"| rope | {shape} | {n} | {solved[shape]} ({solved[shape] / n:.0%}) |" in rows
+    plain = tmp_path / "plain.json"
+    plain.write_text(json.dumps({"seed": 100000, "rope": {"episode_successes": ok}}))
+    bad = subprocess.run(
+        [sys.executable, str(SCRIPT), f"a={plain}", f"b={path}"], capture_output=True, text=True
+    )
+    assert bad.returncode != 0 and "goal shapes differ" in bad.stderr
+
+
 def test_runs_on_different_tasks_are_refused(tmp_path):
     def summary(name, seed):
         path = tmp_path / f"{name}.json"

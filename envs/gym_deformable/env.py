@@ -15,10 +15,15 @@ always False here, the registered ``TimeLimit`` (20 steps) truncates.
 Actions are ``[pick_x, pick_y, place_x, place_y]`` in table metres. A NaN/inf action raises
 ``ValueError``; a finite action outside the workspace is clipped into it and reported with
 ``info["action_clipped"] = True``.
+
+``goal_shapes`` (a make kwarg, e.g. ``gym.make("gym_deformable/Rope-v0", goal_shapes=["N"])``)
+draws the goals from a subset of the object's shapes (``tasks.ROPE_SHAPES`` / ``RING_SHAPES``);
+left out, the paper's mix, and the same tasks per seed as before the kwarg existed.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -49,6 +54,7 @@ from gym_deformable.tasks import (
     RING_BEADS,
     ROPE_BEADS,
     TaskPlan,
+    goal_shapes_for,
     inside_workspace,
     random_perturbation,
     sample_task,
@@ -85,6 +91,7 @@ class DeformableEnv(gym.Env):
         render_mode: str | None = "rgb_array",
         image_size: int = IMAGE_SIZE,
         obs_type: str = "pixels_state",
+        goal_shapes: Sequence[str] | None = None,
     ) -> None:
         if object not in OBJECTS:
             raise ValueError(f"object must be one of {sorted(OBJECTS)}, got {object!r}")
@@ -99,6 +106,9 @@ class DeformableEnv(gym.Env):
         self.image_size = int(image_size)
         self.obs_type = obs_type
         self.n_beads, self.is_ring = OBJECTS[object]
+        # None: the paper's mix of goal shapes; a subset draws only those (targeted data, per-shape
+        # evaluation); checked here so a typo fails at make time, not at the first reset.
+        self.goal_shapes = None if goal_shapes is None else goal_shapes_for(self.is_ring, goal_shapes)
 
         lo = WORKSPACE_BOUNDS[:, 0].astype(np.float32)
         hi = WORKSPACE_BOUNDS[:, 1].astype(np.float32)
@@ -202,7 +212,7 @@ class DeformableEnv(gym.Env):
 
     def _sample_goal(self) -> TaskPlan:
         for _ in range(50):
-            plan = sample_task(self.np_random, self.is_ring)
+            plan = sample_task(self.np_random, self.is_ring, self.goal_shapes)
             self._place(plan.goal_template)
             self._crumple(plan.goal_perturbations)
             if inside_workspace(self.chain.xy(), STATE_MARGIN):
@@ -285,7 +295,7 @@ class DeformableEnv(gym.Env):
             plan = self._sample_goal()
         else:
             self._place(goal)
-            plan = sample_task(self.np_random, self.is_ring)
+            plan = sample_task(self.np_random, self.is_ring, self.goal_shapes)
             plan.start_offset = np.zeros(2)
         self.task_plan = plan
         self.goal_xy = self.chain.xy()

@@ -13,6 +13,7 @@ seed fixes the task.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -156,13 +157,31 @@ def place_randomly(rng: np.random.Generator, template: np.ndarray, margin: float
     raise RuntimeError("template does not fit in the workspace")
 
 
-def sample_task(rng: np.random.Generator, is_ring: bool) -> TaskPlan:
+def goal_shapes_for(is_ring: bool, shapes: Sequence[str] | None = None) -> tuple[str, ...]:
+    """The goal shapes tasks are drawn from: all of the object's (the paper's mix, the default)
+    or the subset ``shapes``, in the object's own order so that a subset's draws do not depend on
+    how it was spelled. Raises ``ValueError`` on a shape the object does not have."""
+    own = RING_SHAPES if is_ring else ROPE_SHAPES
+    if shapes is None:
+        return own
+    if isinstance(shapes, str):  # one name, not a sequence of letters
+        shapes = (shapes,)
+    unknown = sorted(set(shapes) - set(own))
+    if unknown or not shapes:
+        name = "rope ring" if is_ring else "rope"
+        raise ValueError(f"goal shapes must be a non-empty subset of the {name}'s {own}, got {tuple(shapes)}")
+    return tuple(s for s in own if s in shapes)
+
+
+def sample_task(rng: np.random.Generator, is_ring: bool, shapes: Sequence[str] | None = None) -> TaskPlan:
     """Draw one task: goal shape, pose, and how much to crumple the start.
 
     The perturbation counts were tuned so the oracle's sequence lengths are mostly 4-19
     actions, as in the paper's dataset, while it still solves >= 98 % within 20 actions.
+    ``shapes`` restricts the goal shape (``goal_shapes_for``); with all of them the draws are
+    those of the default.
     """
-    shapes = RING_SHAPES if is_ring else ROPE_SHAPES
+    shapes = goal_shapes_for(is_ring, shapes)
     shape = str(shapes[int(rng.integers(len(shapes)))])
     template = ring_template(shape) if is_ring else rope_template(shape)
     goal = place_randomly(rng, template, GOAL_MARGIN + (0.03 if shape == "random" else 0.0))

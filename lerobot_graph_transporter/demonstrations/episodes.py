@@ -50,17 +50,19 @@ class EpisodeResult:
         }
 
 
-_ENV_CACHE: dict[str, object] = {}
+_ENV_CACHE: dict[tuple[str, tuple[str, ...] | None], object] = {}
 
 
-def _env_for(obj: str):
-    """One env per object per process: building the PyBullet world once saves start-up time;
-    ``reset(seed=...)`` rebuilds the task, so results do not depend on what ran before."""
-    if obj not in _ENV_CACHE:
+def _env_for(obj: str, goal_shapes: tuple[str, ...] | None = None):
+    """One env per object (and goal-shape subset) per process: building the PyBullet world once
+    saves start-up time; ``reset(seed=...)`` rebuilds the task, so results do not depend on what
+    ran before."""
+    key = (obj, goal_shapes)
+    if key not in _ENV_CACHE:
         from gym_deformable.env import DeformableEnv
 
-        _ENV_CACHE[obj] = DeformableEnv(object=obj)
-    return _ENV_CACHE[obj]
+        _ENV_CACHE[key] = DeformableEnv(object=obj, goal_shapes=goal_shapes)
+    return _ENV_CACHE[key]
 
 
 MAX_ATTEMPTS = 8
@@ -86,7 +88,7 @@ def run_task(
     from lerobot_graph_transporter.demonstrations.plan import task_seed
 
     start = time.perf_counter()
-    env = _env_for(task.object)
+    env = _env_for(task.object, task.goal_shapes)
     actor = None if behaviour is None else actor_for(behaviour)
     skipped = dropped = 0
     info: dict = {}

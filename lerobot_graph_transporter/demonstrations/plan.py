@@ -7,11 +7,13 @@ tasks, and each task's seed depends only on (seed, task index), not on worker sc
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
 from gym_deformable.env import TASK_DESCRIPTIONS
+from gym_deformable.tasks import goal_shapes_for
 
 from lerobot_graph_transporter.demonstrations.dagger import Behaviour
 from lerobot_graph_transporter.inference_overrides import InferenceOverrides
@@ -27,6 +29,7 @@ class TaskSpec:
     object: str
     split: str
     seed: int
+    goal_shapes: tuple[str, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -38,7 +41,9 @@ class GenerationPlan:
     trained policy reaches after its own mistakes, which oracle demonstrations never show.
     ``oracle_share`` is the chance that a step executes the oracle's action instead (DAgger's
     beta); ``inference_masks`` ... ``chain_links`` (one field per ``InferenceOverrides`` setting)
-    replace the checkpoint's settings while it acts."""
+    replace the checkpoint's settings while it acts. ``goal_shapes`` draws every task's goal from
+    those shapes only (each object from the listed shapes it has, e.g. N for the rope; None: the
+    paper's mix), for data aimed at one kind of goal."""
 
     tasks_per_object: int = 500
     objects: tuple[str, ...] = OBJECTS
@@ -53,6 +58,7 @@ class GenerationPlan:
     place_source: str | None = None
     pick_prior: str | None = None
     chain_links: str | None = None
+    goal_shapes: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
         if self.tasks_per_object < 1:
@@ -71,10 +77,18 @@ class GenerationPlan:
             raise ValueError(f"max_actions must be >= 1, got {self.max_actions}")
         if not 0.0 <= self.oracle_share <= 1.0:
             raise ValueError(f"--oracle-share must be in [0, 1], got {self.oracle_share}")
+        if self.goal_shapes is not None:
+            goal_shapes_by_object(self.goal_shapes, self.objects)  # checks the names
         overrides = self.overrides  # checks the values
         if self.behaviour_policy is None and (overrides.given() or self.oracle_share):
             flags = ", ".join(f"--policy.{name}" for name in asdict(overrides))
             raise ValueError(f"{flags} and --oracle-share need --policy.path")
+
+    def shapes_for(self, obj: str) -> tuple[str, ...] | None:
+        """The goal shapes of ``obj``'s tasks (None: all of them, the paper's mix)."""
+        if self.goal_shapes is None:
+            return None
+        return goal_shapes_by_object(self.goal_shapes, self.objects)[obj]
 
     @property
     def overrides(self) -> InferenceOverrides:
@@ -108,12 +122,16 @@ class GenerationPlan:
             for _ in range(sizes[split]):
                 for obj in self.objects:
                     index = len(out)
-                    out.append(TaskSpec(index, obj, split, task_seed(self.seed, index)))
+                    out.append(TaskSpec(index, obj, split, task_seed(self.seed, index), self.shapes_for(obj)))
         return out
 
     def to_json(self) -> dict:
         d = asdict(self)
         d["objects"] = list(self.objects)
+        if self.goal_shapes is None:
+            del d["goal_shapes"]  # plan.json of a default run stays as it was, so it still resumes
+        else:
+            d["goal_shapes"] = list(self.goal_shapes)
         return d
 
     @classmethod
@@ -121,6 +139,8 @@ class GenerationPlan:
         """Also reads plans written before the DAgger fields existed (they take their defaults)."""
         d = dict(d)
         d["objects"] = tuple(d["objects"])
+        if d.get("goal_shapes") is not None:
+            d["goal_shapes"] = tuple(d["goal_shapes"])
         return cls(**d)
 
     def save(self, path: Path) -> None:
@@ -129,6 +149,28 @@ class GenerationPlan:
     @classmethod
     def load(cls, path: Path) -> GenerationPlan:
         return cls.from_json(json.loads(path.read_text()))
+
+
+def goal_shapes_by_object(shapes: Sequence[str], objects: Sequence[str]) -> dict[str, tuple[str, ...]]:
+    """Each object's share of ``--goal-shapes`` (the listed shapes it has, in its own order).
+    Every shape must belong to one of the objects and every object must get one, so that a typo
+    or a forgotten ``--objects`` is an error, not a silently smaller mix."""
+    if not shapes:
+        raise ValueError("--goal-shapes must name at least one shape")
+    own = {obj: goal_shapes_for(obj == "ring") for obj in objects}
+    stray = [s for s in shapes if not any(s in o for o in own.values())]
+    if stray:
+        raise ValueError(f"--goal-shapes {stray} belong to none of {tuple(objects)}; their shapes: {own}")
+    out = {}
+    for obj, theirs in own.items():
+        mine = [s for s in shapes if s in theirs]
+        if not mine:
+            raise ValueError(
+                f"--goal-shapes {list(shapes)} has none of the {obj}'s shapes {theirs}; "
+                f"name one, or leave the {obj} out with --objects"
+            )
+        out[obj] = goal_shapes_for(obj == "ring", mine)
+    return out
 
 
 def task_seed(seed: int, index: int) -> int:

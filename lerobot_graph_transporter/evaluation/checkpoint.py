@@ -26,6 +26,16 @@ FINGERPRINT_FILE = "simulation_fingerprint.txt"
 """Beside each object's lerobot-eval output: ``gym_deformable.fingerprint`` of the install that ran it."""
 
 
+GOAL_SHAPES_FILE = "goal_shapes.json"
+"""Beside an object's lerobot-eval output made with ``--env.goal_shapes``: those shapes (none: all)."""
+
+
+def recorded_goal_shapes(eval_output: Path) -> list[str] | None:
+    """The goal shapes an object's lerobot-eval output was drawn from, None for the usual mix."""
+    path = Path(eval_output) / GOAL_SHAPES_FILE
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
 def recorded_fingerprint(eval_output: Path) -> str | None:
     """The simulation fingerprint kept beside one object's lerobot-eval output, None if there is none."""
     path = Path(eval_output) / FINGERPRINT_FILE
@@ -84,14 +94,23 @@ def held_out_success(
     overrides: InferenceOverrides | None = None,
     threads: int | None = None,
     label: str | None = None,
+    goal_shapes: tuple[str, ...] | None = None,
 ) -> dict:
     """``lerobot-eval`` of one object on ``eval_episodes`` held-out tasks from ``seed``, in the
     folder ``out`` (reused when it holds lerobot-eval's result), with the simulation fingerprint
-    of the install that ran it kept beside it; ``label``: ``lerobot_runs.evaluate``'s."""
+    of the install that ran it kept beside it; ``label``: ``lerobot_runs.evaluate``'s.
+    ``goal_shapes``: tasks whose goals are drawn from those shapes only (``--env.goal_shapes``;
+    other tasks than the usual ones, so ``out`` must be a folder of their own)."""
     if eval_episodes < 1:
         raise ValueError(f"eval_episodes must be >= 1, got {eval_episodes}")
     task = ENV_TASKS[obj]
     done = eval_done(out)
+    asked = None if goal_shapes is None else list(goal_shapes)
+    if done and recorded_goal_shapes(out) != asked:
+        raise ValueError(
+            f"{out} holds tasks of goal shapes {recorded_goal_shapes(out) or 'all'}, not {asked or 'all'}; "
+            "remove it to re-run"
+        )
     if not done:
         print(f"lerobot-eval {checkpoint} on {task}: {eval_episodes} held-out tasks", flush=True)
     summary = lerobot_runs.evaluate(
@@ -106,6 +125,7 @@ def held_out_success(
         policy_overrides=(overrides or InferenceOverrides()).given() or None,
         threads=threads,
         label=label,
+        env_overrides=None if goal_shapes is None else {"goal_shapes": "[" + ",".join(goal_shapes) + "]"},
     )
     if summary["n_tasks"] != eval_episodes:
         raise ValueError(
@@ -115,7 +135,10 @@ def held_out_success(
     # keep the digest written beside them (none for folders older than the digest).
     if not done:
         (out / FINGERPRINT_FILE).write_text(simulation_fingerprint() + "\n")
+        if asked is not None:
+            (out / GOAL_SHAPES_FILE).write_text(json.dumps(asked) + "\n")
     summary["simulation_fingerprint"] = recorded_fingerprint(out)
+    summary["goal_shapes"] = recorded_goal_shapes(out)
     return summary
 
 

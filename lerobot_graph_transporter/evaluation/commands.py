@@ -36,6 +36,7 @@ def _cmd_imitation(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from lerobot_graph_transporter.demonstrations.plan import goal_shapes_by_object
     from lerobot_graph_transporter.evaluation import lerobot_runs
     from lerobot_graph_transporter.evaluation.checkpoint import (
         ENV_TASKS,
@@ -54,6 +55,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     suffix = overrides.suffix()
     imitation_cache = args.output_dir / f"imitation_{args.split}{suffix}.json"
     objects = tuple(dict.fromkeys(args.objects))
+    # Tasks drawn from some goal shapes only are other tasks: their own folders (the imitation
+    # error is the whole split's either way, the dataset keeps no goal shapes).
+    shapes = None if args.goal_shapes is None else goal_shapes_by_object(args.goal_shapes, objects)
+    eval_suffix = suffix if shapes is None else suffix + "_goal_shapes_" + "_".join(
+        dict.fromkeys(s for obj in objects for s in shapes[obj]))
     if args.no_imitation and not imitation_cache.exists():  # success alone
         errors: dict = {}
     elif not args.no_imitation and args.dataset_root is None:
@@ -63,12 +69,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
                                   split=args.split, device=args.device, overrides=overrides,
                                   threads=args.threads)
     # The objects' lerobot-eval runs, --jobs at a time (in turn with --jobs 1).
-    outs = {obj: args.output_dir / f"eval{suffix}" / obj for obj in objects}
+    outs = {obj: args.output_dir / f"eval{eval_suffix}" / obj for obj in objects}
     runs = {
         obj: lerobot_runs.thread_capped(
             held_out_success, checkpoint=args.policy_path, obj=obj, out=out, eval_episodes=args.eval_episodes,
             seed=args.seed, eval_batch_size=args.eval_batch_size, device=args.device, overrides=overrides,
             label=obj,  # one checkpoint here: the object tells the two runs' echoed lines apart
+            goal_shapes=None if shapes is None else shapes[obj],
         )
         for obj, out in outs.items()
     }
@@ -77,12 +84,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     # An object measured in this folder by an earlier run (same setting, same number of tasks)
     # stays in summary.json: ``--objects rope`` then ``--objects ring`` sums up both, as one run would.
     for obj in (o for o in ENV_TASKS if o not in objects):
-        out = args.output_dir / f"eval{suffix}" / obj
+        out = args.output_dir / f"eval{eval_suffix}" / obj
         if not eval_done(out):
             continue
         try:
+            theirs = None if shapes is None else goal_shapes_by_object(args.goal_shapes, (obj,))[obj]
             successes[obj] = held_out_success(args.policy_path, obj, out, args.eval_episodes, seed=args.seed,
-                                              progress=False, overrides=overrides)
+                                              progress=False, overrides=overrides, goal_shapes=theirs)
         except ValueError as err:  # another --eval-episodes: not the same measurement
             print(f"{obj}: the earlier run in {out} is left out of the summary ({err})", file=sys.stderr)
             continue
@@ -104,7 +112,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             + (f"{actions:.1f} |" if actions is not None else "n/a |")
         )
     print("\n".join(lines))
-    summary = args.output_dir / f"summary{suffix}.json"
+    summary = args.output_dir / f"summary{eval_suffix}.json"
     summary.write_text(
         json.dumps(
             {
@@ -114,6 +122,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
                 **asdict(overrides),
                 "threads": args.threads,
                 "jobs": args.jobs,
+                "goal_shapes": None if shapes is None else {obj: list(v) for obj, v in shapes.items()},
                 "objects": list(objects),
                 **measured,
             },
@@ -128,7 +137,7 @@ def load_run(label: str, path: Path) -> dict:
     """Per-object successes of one evaluated checkpoint: an ``evaluate`` summary.json, or a folder
     holding lerobot-eval's ``rope/`` and ``ring/`` outputs (``evaluate``'s or ``reproduce``'s
     ``eval/<model>``)."""
-    from lerobot_graph_transporter.evaluation.checkpoint import recorded_fingerprint
+    from lerobot_graph_transporter.evaluation.checkpoint import recorded_fingerprint, recorded_goal_shapes
     from lerobot_graph_transporter.evaluation.lerobot_runs import summarize_eval
     from lerobot_graph_transporter.evaluation.results import OBJECTS
 
@@ -142,6 +151,7 @@ def load_run(label: str, path: Path) -> dict:
         for obj, info in infos.items():
             if (fingerprint := recorded_fingerprint(info.parent)) is not None:
                 runs[obj]["simulation_fingerprint"] = fingerprint
+            runs[obj]["goal_shapes"] = recorded_goal_shapes(info.parent)
         return runs
     if not path.is_file():
         raise ValueError(f"{label}: no such file or folder {path}")
@@ -193,6 +203,13 @@ def _cmd_compare(args: argparse.Namespace) -> int:
             if key in ref and key in other and ref[key] != other[key]:
                 raise ValueError(
                     f"{label} and {ref_label} ran on different tasks ({key} {other[key]} vs {ref[key]})"
+                )
+        for obj in objects:  # evaluate --goal-shapes draws other tasks from the same seeds
+            theirs, ours = other[obj].get("goal_shapes"), ref[obj].get("goal_shapes")
+            if theirs != ours:
+                raise ValueError(
+                    f"{label} and {ref_label} ran on different {obj} tasks (goal shapes {theirs or 'all'} "
+                    f"vs {ours or 'all'}, evaluate --goal-shapes)"
                 )
     # Episodes made by different simulations (another pybullet or numpy build, or other physics) are
     # not the same episodes, so task-by-task pairs mean less; said, not refused, as the tasks' seeds
@@ -457,6 +474,16 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         help="objects to measure (e.g. rope alone for a model trained on `generate --objects rope` data)",
     )
     p.add_argument("--seed", type=int, default=EVAL_SEED, help="seed of the first held-out task")
+    p.add_argument(
+        "--goal-shapes",
+        nargs="+",
+        default=None,
+        metavar="SHAPE",
+        help="held-out tasks whose goals are drawn from these shapes only, each object from its own "
+        "(rope: line L V N random; ring: circle square moved random; lerobot-eval's --env.goal_shapes), "
+        "to measure one kind of goal on many tasks; other tasks than the usual ones, so their own "
+        "folders and summary_..._goal_shapes_<shapes>.json. The imitation error stays the whole split's",
+    )
     p.add_argument(
         "--eval-batch-size", type=_positive_int, default=2, help="envs lerobot-eval runs in parallel"
     )

@@ -314,10 +314,12 @@ def evaluate(
     policy_overrides: dict[str, str] | None = None,
     threads: int | None = None,
     label: str | None = None,
+    env_overrides: dict[str, str] | None = None,
 ) -> dict:
     """Success rate over ``n_episodes`` held-out tasks with ``lerobot-eval`` (skipped if done).
 
-    ``policy_overrides`` are passed as ``--policy.<name>=<value>`` on top of the checkpoint's config;
+    ``policy_overrides`` are passed as ``--policy.<name>=<value>`` on top of the checkpoint's config,
+    ``env_overrides`` as ``--env.<name>=<value>``;
     ``threads`` caps the run's CPU threads (default: torch's, all cores); ``label`` prefixes the
     echoed progress lines (default: the folder and its parent, e.g. ``graph_transporter/rope``).
     """
@@ -336,6 +338,7 @@ def evaluate(
             f"--seed={seed}",
             f"--output_dir={eval_dir}",
             *(f"--policy.{name}={value}" for name, value in (policy_overrides or {}).items()),
+            *(f"--env.{name}={value}" for name, value in (env_overrides or {}).items()),
         ]
         _run_logged(cmd, eval_dir.with_name(eval_dir.name + ".log"), echo, threads=threads,
                     label=label or f"{eval_dir.parent.name}/{eval_dir.name}", progress=eval_progress())
