@@ -82,6 +82,9 @@ def test_goal_shapes_go_to_the_objects_that_have_them():
     shapes = {t.object: t.goal_shapes for t in plan.tasks()}
     assert shapes == {"rope": ("N", "random"), "ring": ("square", "random")}
     assert GenerationPlan.from_json(json.loads(json.dumps(plan.to_json()))) == plan
+    # the same set spelled in another order (or twice) is the same plan, so a resumed run matches
+    assert GenerationPlan(tasks_per_object=3, goal_shapes=("random", "N", "square", "N")) == plan
+    assert plan.goal_shapes == ("N", "random", "square")
     assert "goal_shapes" not in GenerationPlan().to_json()
     assert all(t.goal_shapes is None for t in GenerationPlan(tasks_per_object=3).tasks())
     # same seeds either way: the shapes change what each seed draws, not which seeds

@@ -78,7 +78,10 @@ class GenerationPlan:
         if not 0.0 <= self.oracle_share <= 1.0:
             raise ValueError(f"--oracle-share must be in [0, 1], got {self.oracle_share}")
         if self.goal_shapes is not None:
-            goal_shapes_by_object(self.goal_shapes, self.objects)  # checks the names
+            by_object = goal_shapes_by_object(self.goal_shapes, self.objects)  # checks the names
+            # one spelling per set, so a resumed run given the shapes in another order is the same plan
+            canonical = tuple(dict.fromkeys(s for obj in self.objects for s in by_object[obj]))
+            object.__setattr__(self, "goal_shapes", canonical)
         overrides = self.overrides  # checks the values
         if self.behaviour_policy is None and (overrides.given() or self.oracle_share):
             flags = ", ".join(f"--policy.{name}" for name in asdict(overrides))
