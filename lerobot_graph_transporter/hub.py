@@ -175,6 +175,7 @@ def _num(x: float | None) -> str:
 def dataset_card_kwargs(root: Path) -> dict:
     """Text for LeRobot's dataset card template: the env, the split and how it was made."""
     from lerobot_graph_transporter.demonstrations.generate import load_sidecar
+    from lerobot_graph_transporter.demonstrations.plan import OBJECTS
 
     sidecar = load_sidecar(root)
     counts: dict[str, dict[str, int]] = {}
@@ -189,7 +190,7 @@ def dataset_card_kwargs(root: Path) -> dict:
     made_with = (
         f"`graph-transporter generate --tasks-per-object {plan['tasks_per_object']} --seed {plan['seed']}`"
     )
-    if plan.get("objects") and list(plan["objects"]) != ["rope", "ring"]:
+    if plan.get("objects") and tuple(plan["objects"]) != OBJECTS:
         made_with += f" --objects {' '.join(plan['objects'])}"
     if plan.get("goal_shapes"):
         made_with += f" --goal-shapes {' '.join(plan['goal_shapes'])}"

@@ -80,8 +80,7 @@ class GenerationPlan:
         if self.goal_shapes is not None:
             by_object = goal_shapes_by_object(self.goal_shapes, self.objects)  # checks the names
             # one spelling per set, so a resumed run given the shapes in another order is the same plan
-            canonical = tuple(dict.fromkeys(s for obj in self.objects for s in by_object[obj]))
-            object.__setattr__(self, "goal_shapes", canonical)
+            object.__setattr__(self, "goal_shapes", goal_shapes_spelling(by_object))
         overrides = self.overrides  # checks the values
         if self.behaviour_policy is None and (overrides.given() or self.oracle_share):
             flags = ", ".join(f"--policy.{name}" for name in asdict(overrides))
@@ -120,12 +119,13 @@ class GenerationPlan:
     def tasks(self) -> list[TaskSpec]:
         """Tasks ordered train, val, test; objects interleaved inside each split."""
         sizes = self.split_sizes()
+        shapes = {obj: self.shapes_for(obj) for obj in self.objects}
         out: list[TaskSpec] = []
         for split in SPLITS:
             for _ in range(sizes[split]):
                 for obj in self.objects:
                     index = len(out)
-                    out.append(TaskSpec(index, obj, split, task_seed(self.seed, index), self.shapes_for(obj)))
+                    out.append(TaskSpec(index, obj, split, task_seed(self.seed, index), shapes[obj]))
         return out
 
     def to_json(self) -> dict:
@@ -174,6 +174,12 @@ def goal_shapes_by_object(shapes: Sequence[str], objects: Sequence[str]) -> dict
             )
         out[obj] = goal_shapes_for(obj == "ring", mine)
     return out
+
+
+def goal_shapes_spelling(by_object: dict[str, tuple[str, ...]]) -> tuple[str, ...]:
+    """One spelling of a ``goal_shapes_by_object`` split: each shape once, objects in turn, each
+    object's shapes in its own order (a plan's field, ``evaluate``'s folder names)."""
+    return tuple(dict.fromkeys(s for shapes in by_object.values() for s in shapes))
 
 
 def task_seed(seed: int, index: int) -> int:

@@ -106,10 +106,9 @@ def held_out_success(
     task = ENV_TASKS[obj]
     done = eval_done(out)
     asked = None if goal_shapes is None else list(goal_shapes)
-    if done and recorded_goal_shapes(out) != asked:
+    if done and (recorded := recorded_goal_shapes(out)) != asked:
         raise ValueError(
-            f"{out} holds tasks of goal shapes {recorded_goal_shapes(out) or 'all'}, not {asked or 'all'}; "
-            "remove it to re-run"
+            f"{out} holds tasks of goal shapes {recorded or 'all'}, not {asked or 'all'}; remove it to re-run"
         )
     if not done:
         print(f"lerobot-eval {checkpoint} on {task}: {eval_episodes} held-out tasks", flush=True)
@@ -138,7 +137,7 @@ def held_out_success(
         if asked is not None:
             (out / GOAL_SHAPES_FILE).write_text(json.dumps(asked) + "\n")
     summary["simulation_fingerprint"] = recorded_fingerprint(out)
-    summary["goal_shapes"] = recorded_goal_shapes(out)
+    summary["goal_shapes"] = asked  # what the folder records: checked above, or written just now
     return summary
 
 

@@ -36,7 +36,7 @@ def _cmd_imitation(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from lerobot_graph_transporter.demonstrations.plan import goal_shapes_by_object
+    from lerobot_graph_transporter.demonstrations.plan import goal_shapes_by_object, goal_shapes_spelling
     from lerobot_graph_transporter.evaluation import lerobot_runs
     from lerobot_graph_transporter.evaluation.checkpoint import (
         ENV_TASKS,
@@ -58,8 +58,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     # Tasks drawn from some goal shapes only are other tasks: their own folders (the imitation
     # error is the whole split's either way, the dataset keeps no goal shapes).
     shapes = None if args.goal_shapes is None else goal_shapes_by_object(args.goal_shapes, objects)
-    eval_suffix = suffix if shapes is None else suffix + "_goal_shapes_" + "_".join(
-        dict.fromkeys(s for obj in objects for s in shapes[obj]))
+    eval_suffix = suffix
+    if shapes is not None:
+        eval_suffix += "_goal_shapes_" + "_".join(goal_shapes_spelling(shapes))
     if args.no_imitation and not imitation_cache.exists():  # success alone
         errors: dict = {}
     elif not args.no_imitation and args.dataset_root is None:
