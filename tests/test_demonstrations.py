@@ -20,6 +20,7 @@ from lerobot_graph_transporter.cli import main as cli_main
 from lerobot_graph_transporter.demonstrations import generate as generate_mod
 from lerobot_graph_transporter.demonstrations.generate import (
     SIDECAR,
+    episode_goal_shapes,
     episodes_of,
     generate,
     load_sidecar,
@@ -118,6 +119,30 @@ def test_replay_reproduces_recorded_images(tiny_dataset):
     env.close()
 
 
+def test_each_episode_records_its_goal_shape(tiny_dataset, tmp_path):
+    """The sidecar's goal shape of every episode is the env's draw on its seed; a sidecar without
+    them (generated before) gets the same back from the env, split by split."""
+    from gym_deformable.env import DeformableEnv
+
+    episodes = load_sidecar(tiny_dataset)["episodes"]
+    envs = {obj: DeformableEnv(object=obj) for obj in ("rope", "ring")}
+    for e in episodes:
+        envs[e["object"]].reset(seed=e["seed"])
+        assert e["goal_shape"] == envs[e["object"]].task_plan.shape
+    for env in envs.values():
+        env.close()
+    recorded = episode_goal_shapes(tiny_dataset)
+    assert recorded == {e["episode_index"]: e["goal_shape"] for e in episodes}
+    old = tmp_path / "old"
+    (old / SIDECAR).parent.mkdir(parents=True)
+    sidecar = load_sidecar(tiny_dataset)
+    for e in sidecar["episodes"]:
+        del e["goal_shape"]
+    (old / SIDECAR).write_text(json.dumps(sidecar))
+    test = {e["episode_index"] for e in episodes if e["split"] == "test"}
+    assert episode_goal_shapes(old, "test") == {i: recorded[i] for i in test}
+
+
 def test_goal_shapes_make_a_dataset_of_those_goals_alone(tmp_path):
     """`generate --goal-shapes N`: every episode's goal is an N (its goal image is the N env's on
     the episode's seed, not the usual env's), the plan and the dataset card say so."""
@@ -143,6 +168,12 @@ def test_goal_shapes_make_a_dataset_of_those_goals_alone(tmp_path):
         assert not np.array_equal(obs["pixels"]["goal"], goal)
     shaped.close()
     usual.close()
+    assert [e["goal_shape"] for e in sidecar["episodes"]] == ["N", "N"]
+    # a sidecar from before episodes kept their shape: drawn again with the plan's shapes
+    for e in sidecar["episodes"]:
+        del e["goal_shape"]
+    (root / SIDECAR).write_text(json.dumps(sidecar))
+    assert episode_goal_shapes(root) == {0: "N", 1: "N"}
     assert "--objects rope --goal-shapes N" in json.dumps(dataset_card_kwargs(root))
     assert cli_main(args) == 0  # the same command again: complete, nothing redone
 

@@ -123,10 +123,39 @@ def test_imitation_metric_on_the_test_split(trained, tiny_dataset):
     from lerobot_graph_transporter.evaluation.imitation import evaluate_imitation
 
     ckpt = trained / "checkpoints" / "last" / "pretrained_model"
+    from lerobot_graph_transporter.demonstrations.generate import load_sidecar
+    from lerobot_graph_transporter.evaluation.imitation import errors_of_shapes
+
     errors = evaluate_imitation(ckpt, tiny_dataset, TINY_REPO_ID, "test", progress=False)
     assert set(errors) == {"rope", "ring"}
-    for e in errors.values():
+    test = [e for e in load_sidecar(tiny_dataset)["episodes"] if e["split"] == "test"]
+    for obj, e in errors.items():
         assert 0 <= e["e_pick"] <= 1 and 0 <= e["e_place"] <= 1 and e["n_frames"] > 0
+        # per goal shape: the shapes of the object's test episodes, their frames adding up, and
+        # every shape together giving back the whole split's errors
+        mine = [t for t in test if t["object"] == obj]
+        frames = {t["goal_shape"]: 0 for t in mine}
+        for t in mine:
+            frames[t["goal_shape"]] += t["n_actions"]
+        assert {s: p["n_frames"] for s, p in e["by_shape"].items()} == frames
+        whole = errors_of_shapes(e, tuple(e["by_shape"]))
+        assert whole["n_frames"] == e["n_frames"]
+        assert whole["e_pick"] == pytest.approx(e["e_pick"])
+        assert whole["e_place"] == pytest.approx(e["e_place"])
+
+
+def test_imitation_command_prints_each_goal_shape(trained, tiny_dataset, tmp_path, capsys):
+    from lerobot_graph_transporter.cli import main as cli_main
+
+    ckpt = trained / "checkpoints" / "last" / "pretrained_model"
+    out = tmp_path / "errors.json"
+    assert cli_main(["imitation", f"--policy.path={ckpt}", f"--dataset.root={tiny_dataset}",
+                     f"--dataset.repo_id={TINY_REPO_ID}", f"--output={out}"]) == 0
+    printed, errors = capsys.readouterr().out, json.loads(out.read_text())
+    for obj, e in errors.items():
+        assert f"| {obj} | all | {e['e_pick']:.3f} | {e['e_place']:.3f} | {e['n_frames']} |" in printed
+        for shape, part in e["by_shape"].items():
+            assert f"| {obj} | {shape} | {part['e_pick']:.3f} |" in printed
 
 
 def test_resume_continues_a_run(trained, tiny_dataset):
@@ -377,6 +406,15 @@ def _checkpoint_files(folder: Path) -> Path:
     return folder
 
 
+def _fake_eval_info(cmd: list[str]) -> Path:
+    """What a lerobot-eval run of two episodes, one of them solved, leaves in its --output_dir."""
+    out = Path(next(a for a in cmd if a.startswith("--output_dir=")).split("=", 1)[1])
+    out.mkdir(parents=True)
+    metrics = {"successes": [True, False], "sum_rewards": [-3.0, -20.0]}
+    (out / "eval_info.json").write_text(json.dumps({"per_task": [{"metrics": metrics}]}))
+    return out
+
+
 def test_evaluate_caps_the_threads_of_both_measurements(tmp_path, monkeypatch, capsys):
     """--threads reaches the in-process imitation error (torch's pool, restored after) and each
     lerobot-eval run; a bad value is refused before anything runs; --jobs shares the cores."""
@@ -393,10 +431,7 @@ def test_evaluate_caps_the_threads_of_both_measurements(tmp_path, monkeypatch, c
 
     def fake_run_logged(cmd, log_path, echo, threads=None, label="", progress=None):
         seen.setdefault("lerobot-eval", []).append(threads)
-        out = Path(next(a for a in cmd if a.startswith("--output_dir=")).split("=", 1)[1])
-        out.mkdir(parents=True)
-        metrics = {"successes": [True, False], "sum_rewards": [-3.0, -20.0]}
-        (out / "eval_info.json").write_text(json.dumps({"per_task": [{"metrics": metrics}]}))
+        _fake_eval_info(cmd)
 
     monkeypatch.setattr(checkpoint_module, "evaluate_imitation", fake_imitation)
     monkeypatch.setattr(lerobot_runs, "_run_logged", fake_run_logged)
@@ -438,12 +473,9 @@ def test_evaluate_without_imitation_measures_success_alone(tmp_path, monkeypatch
         return {obj: {"e_pick": 0.1, "e_place": 0.2, "n_frames": 3} for obj in ("rope", "ring")}
 
     def fake_run_logged(cmd, log_path, echo, threads=None, label="", progress=None):
-        out = Path(next(a for a in cmd if a.startswith("--output_dir=")).split("=", 1)[1])
+        out = _fake_eval_info(cmd)
         evaluated.append(out.name)
         assert label == out.name  # the echoed lines say which object, not the long folder pair
-        out.mkdir(parents=True)
-        metrics = {"successes": [True, False], "sum_rewards": [-3.0, -20.0]}
-        (out / "eval_info.json").write_text(json.dumps({"per_task": [{"metrics": metrics}]}))
 
     evaluated = []
     monkeypatch.setattr(checkpoint_module, "evaluate_imitation", fake_imitation)
@@ -481,10 +513,7 @@ def test_evaluate_goal_shapes_draws_other_tasks_into_their_own_folders(tmp_path,
 
     def fake_run_logged(cmd, log_path, echo, threads=None, label="", progress=None):
         commands.append(cmd)
-        out = Path(next(a for a in cmd if a.startswith("--output_dir=")).split("=", 1)[1])
-        out.mkdir(parents=True)
-        metrics = {"successes": [True, False], "sum_rewards": [-3.0, -20.0]}
-        (out / "eval_info.json").write_text(json.dumps({"per_task": [{"metrics": metrics}]}))
+        _fake_eval_info(cmd)
 
     monkeypatch.setattr(lerobot_runs, "_run_logged", fake_run_logged)
     ckpt = _checkpoint_files(tmp_path / "ckpt")
@@ -511,6 +540,49 @@ def test_evaluate_goal_shapes_draws_other_tasks_into_their_own_folders(tmp_path,
     n_runs = len(commands)
     assert cli_main([*args, "--goal-shapes", "N"]) == 2
     assert "none of the ring's shapes" in capsys.readouterr().err and len(commands) == n_runs
+
+
+def test_evaluate_goal_shapes_measures_the_imitation_error_on_those_shapes_frames(tmp_path, monkeypatch):
+    """With --goal-shapes the summary's errors are the frame-weighted errors of the split's frames
+    of those shapes; a cache from before the errors per shape is measured again, not misread."""
+    from lerobot_graph_transporter.cli import main as cli_main
+    from lerobot_graph_transporter.evaluation import checkpoint as checkpoint_module
+
+    calls = []
+
+    def fake_imitation(*args, **kwargs):
+        calls.append(kwargs)
+        by_shape = {"N": {"e_pick": 0.3, "e_place": 0.4, "n_frames": 1},
+                    "V": {"e_pick": 0.1, "e_place": 0.1, "n_frames": 3},
+                    "line": {"e_pick": 0.0, "e_place": 0.0, "n_frames": 4}}
+        return {"rope": {"e_pick": 0.075, "e_place": 0.0875, "n_frames": 8, "by_shape": by_shape},
+                "ring": {"e_pick": 0.2, "e_place": 0.2, "n_frames": 2,
+                         "by_shape": {"circle": {"e_pick": 0.2, "e_place": 0.2, "n_frames": 2}}}}
+
+    def fake_run_logged(cmd, log_path, echo, threads=None, label="", progress=None):
+        _fake_eval_info(cmd)
+
+    monkeypatch.setattr(checkpoint_module, "evaluate_imitation", fake_imitation)
+    monkeypatch.setattr(lerobot_runs, "_run_logged", fake_run_logged)
+    ckpt = _checkpoint_files(tmp_path / "ckpt")
+    # a cache written before errors per shape existed
+    old_cache = {"rope": {"e_pick": 0.5, "e_place": 0.5, "n_frames": 8}}
+    (tmp_path / "imitation_test.json").write_text(json.dumps(old_cache))
+    args = ["evaluate", f"--policy.path={ckpt}", "--dataset.root=data", f"--output-dir={tmp_path}",
+            "--eval-episodes=2", "--objects", "rope"]
+    assert cli_main([*args, "--goal-shapes", "N", "V"]) == 0
+    assert len(calls) == 1  # the old cache lacked the shapes' errors
+    rope = json.loads((tmp_path / "summary_goal_shapes_V_N.json").read_text())["rope"]
+    assert rope["n_frames"] == 4
+    assert rope["e_pick"] == pytest.approx((0.3 + 3 * 0.1) / 4)
+    assert rope["e_place"] == pytest.approx((0.4 + 0.3) / 4)
+    # the usual tasks keep the whole split's errors, from the cache now holding both
+    assert cli_main(args) == 0 and len(calls) == 1
+    rope = json.loads((tmp_path / "summary.json").read_text())["rope"]
+    assert (rope["e_pick"], rope["n_frames"]) == (0.075, 8)
+    # a shape with no frame in the split: n/a, not zero
+    assert cli_main([*args, "--goal-shapes", "L"]) == 0
+    assert "e_pick" not in json.loads((tmp_path / "summary_goal_shapes_L.json").read_text())["rope"]
 
 
 def test_logged_runs_get_their_thread_cap_and_label(tmp_path, capsys):

@@ -198,6 +198,21 @@ def test_results_writer(tmp_path):
     assert "## Paired" not in md  # no per-task successes, no paired table
 
 
+def test_results_markdown_gives_the_imitation_error_per_goal_shape():
+    results = _fake_results()
+    results["graph_transporter"]["rope"]["by_shape"] = {
+        "N": {"e_pick": 0.2, "e_place": 0.3, "n_frames": 12},
+        "line": {"e_pick": 0.01, "e_place": 0.02, "n_frames": 5},
+    }
+    results["baseline"]["rope"]["by_shape"] = {"line": {"e_pick": 0.04, "e_place": 0.05, "n_frames": 5}}
+    md = results_markdown(results, {})
+    assert "| model | line (5 frames) | N (12 frames) |" in md  # the env's order of the rope's shapes
+    assert "| Graph-Transporter | 0.010 / 0.020 | 0.200 / 0.300 |" in md
+    assert "| Transporter without graph | 0.040 / 0.050 | n/a |" in md
+    assert "per goal shape, ring" not in md  # no errors per shape measured there
+    assert "per goal shape" not in results_markdown(_fake_results(), {})
+
+
 def test_results_markdown_pairs_models_task_by_task():
     results = _fake_results()
     graph = [True] * 9 + [False]

@@ -32,6 +32,7 @@ class EpisodeResult:
     skipped: int = 0  # draws of this slot already solved at reset
     dropped: int = 0  # draws of this slot the oracle did not solve
     solved: bool = True  # False only for a behaviour policy's rollout that ran out of actions
+    goal_shape: str | None = None  # the env's draw (tasks.sample_task), for per-shape metrics
     top: np.ndarray | None = None  # (T, H, W, 3) uint8, the image before each action
     goal: np.ndarray | None = None  # (H, W, 3) uint8
     actions: np.ndarray | None = None  # (T, 4) float32
@@ -47,6 +48,7 @@ class EpisodeResult:
             "skipped": self.skipped,
             "dropped": self.dropped,
             "solved": self.solved,
+            "goal_shape": self.goal_shape,
         }
 
 
@@ -63,6 +65,14 @@ def _env_for(obj: str, goal_shapes: tuple[str, ...] | None = None):
 
         _ENV_CACHE[key] = DeformableEnv(object=obj, goal_shapes=goal_shapes)
     return _ENV_CACHE[key]
+
+
+def goal_shape_at(obj: str, seed: int, goal_shapes: tuple[str, ...] | None = None) -> str:
+    """The goal shape of the task ``obj``'s env (drawing from ``goal_shapes``) poses at ``seed``:
+    the shape of an episode recorded before episodes kept theirs (``EpisodeResult.goal_shape``)."""
+    env = _env_for(obj, goal_shapes)
+    env.reset(seed=seed)
+    return env.task_plan.shape
 
 
 MAX_ATTEMPTS = 8
@@ -127,6 +137,7 @@ def run_task(
             skipped=skipped,
             dropped=dropped,
             solved=bool(info["is_success"]),
+            goal_shape=env.task_plan.shape,
             top=np.stack(tops),
             goal=goal,
             actions=np.stack(actions),

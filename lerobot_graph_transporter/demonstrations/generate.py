@@ -2,7 +2,8 @@
 
 Layout on disk, for ``--root out/ds``:
 - ``out/ds/``: the LeRobotDataset (``LeRobotDataset(repo_id, root="out/ds")``), with our
-  bookkeeping in ``meta/graph_transporter.json`` (object, split, seed of every episode) and the
+  bookkeeping in ``meta/graph_transporter.json`` (object, split, seed, goal shape of every
+  episode) and the
   sequence-length figure ``sequence_lengths.png`` / ``sequence_lengths.md``.
 - ``out/ds.episodes/``: one file per finished task plus ``plan.json``. This is what makes a run
   resumable; it can be deleted once the dataset is complete.
@@ -361,6 +362,8 @@ def _assemble(
                 "n_actions": meta["n_actions"],
                 "final_distance": meta["final_distance"],
                 "solved": meta.get("solved", True),
+                # None for episodes staged before goal shapes were recorded (episode_goal_shapes)
+                "goal_shape": meta.get("goal_shape"),
             }
         )
     dataset.finalize()
@@ -401,6 +404,27 @@ def load_sidecar(root: Path) -> dict:
             f"{path} not found: {root} is not a dataset made by `graph-transporter generate`"
         )
     return json.loads(path.read_text())
+
+
+def episode_goal_shapes(root: Path, split: str | None = None, progress: bool = False) -> dict[int, str]:
+    """``{episode_index: goal shape}`` of one split (or all), for metrics per goal shape.
+
+    Datasets generated before the sidecar recorded each episode's goal shape get it back from
+    the env: reset at the episode's recorded seed with its plan's goal shapes (a merged
+    dataset's: its source's) draws the same task; about 0.3 s per episode, once."""
+    from tqdm.auto import tqdm
+
+    from lerobot_graph_transporter.demonstrations.episodes import goal_shape_at
+
+    sidecar = load_sidecar(root)
+    plans = [GenerationPlan.from_json(s["plan"]) for s in sidecar.get("sources", [sidecar])]
+    chosen = [e for e in sidecar["episodes"] if split is None or e["split"] == split]
+    missing = [e for e in chosen if e.get("goal_shape") is None]
+    out = {e["episode_index"]: e["goal_shape"] for e in chosen if e.get("goal_shape") is not None}
+    for e in tqdm(missing, desc="goal shapes from the env", disable=not progress or not missing):
+        plan = plans[e.get("source", 0)]
+        out[e["episode_index"]] = goal_shape_at(e["object"], e["seed"], plan.shapes_for(e["object"]))
+    return out
 
 
 def episodes_of(root: Path, split: str | None = None, obj: str | None = None) -> list[int]:

@@ -67,11 +67,16 @@ def imitation_errors(
     progress: bool = True,
     overrides: InferenceOverrides | None = None,
     threads: int | None = None,
+    per_shape: bool = False,
 ) -> dict[str, dict]:
-    """``{object: {e_pick, e_place, n_frames}}`` on ``split``, kept in the JSON file ``cache``
-    (reused when it exists); it runs in this process, its torch threads capped to ``threads``."""
+    """``{object: {e_pick, e_place, n_frames, by_shape}}`` on ``split``, kept in the JSON file
+    ``cache`` (reused when it exists, unless ``per_shape`` asks for the per-goal-shape errors a
+    cache written before they were measured lacks, and the dataset is there to measure them); it
+    runs in this process, its torch threads capped to ``threads``."""
     if cache.exists():
-        return json.loads(cache.read_text())
+        cached = json.loads(cache.read_text())
+        if not per_shape or dataset_root is None or all("by_shape" in e for e in cached.values()):
+            return cached
     print(f"imitation error of {checkpoint} on the {split} split", flush=True)
     with _torch_threads(threads):
         errors = evaluate_imitation(

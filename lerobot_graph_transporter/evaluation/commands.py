@@ -27,12 +27,32 @@ def _cmd_imitation(args: argparse.Namespace) -> int:
         args.device,
         overrides=InferenceOverrides.from_args(args),
     )
-    print(f"| object | e_pick | e_place | frames ({args.split}) |\n|---|---|---|---|")
+    print(f"| object | goal shape | e_pick | e_place | frames ({args.split}) |\n|---|---|---|---|---|")
     for obj, e in errors.items():
-        print(f"| {obj} | {e['e_pick']:.3f} | {e['e_place']:.3f} | {e['n_frames']} |")
+        print(f"| {obj} | all | {e['e_pick']:.3f} | {e['e_place']:.3f} | {e['n_frames']} |")
+        for shape, part in e["by_shape"].items():
+            print(f"| {obj} | {shape} | {part['e_pick']:.3f} | {part['e_place']:.3f} | {part['n_frames']} |")
     if args.output:
         Path(args.output).write_text(json.dumps(errors, indent=2))
     return 0
+
+
+def _errors_of_goal_shapes(errors: dict, goal_shapes: list[str]) -> dict:
+    """Each object's imitation errors over its split frames of ``--goal-shapes`` (its own of
+    them; an object with none of them, or whose split has no such frame, is left out: n/a)."""
+    from lerobot_graph_transporter.demonstrations.plan import goal_shapes_by_object
+    from lerobot_graph_transporter.evaluation.imitation import errors_of_shapes
+
+    out = {}
+    for obj, e in errors.items():
+        try:
+            own = goal_shapes_by_object(goal_shapes, (obj,))[obj]
+        except ValueError:  # none of the shapes is this object's
+            continue
+        part = errors_of_shapes(e, own)
+        if part is not None:
+            out[obj] = part
+    return out
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
@@ -55,8 +75,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     suffix = overrides.suffix()
     imitation_cache = args.output_dir / f"imitation_{args.split}{suffix}.json"
     objects = tuple(dict.fromkeys(args.objects))
-    # Tasks drawn from some goal shapes only are other tasks: their own folders (the imitation
-    # error is the whole split's either way, the dataset keeps no goal shapes).
+    # Tasks drawn from some goal shapes only are other tasks: their own folders; the imitation
+    # error is then that of the split's frames of those shapes (measured per shape, one cache).
     shapes = None if args.goal_shapes is None else goal_shapes_by_object(args.goal_shapes, objects)
     eval_suffix = suffix
     if shapes is not None:
@@ -68,7 +88,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     else:  # measured, or read from the folder's cache (which needs no dataset)
         errors = imitation_errors(args.policy_path, args.dataset_root, args.dataset_repo_id, imitation_cache,
                                   split=args.split, device=args.device, overrides=overrides,
-                                  threads=args.threads)
+                                  threads=args.threads, per_shape=shapes is not None)
+        if shapes is not None:
+            errors = _errors_of_goal_shapes(errors, args.goal_shapes)
     # The objects' lerobot-eval runs, --jobs at a time (in turn with --jobs 1).
     outs = {obj: args.output_dir / f"eval{eval_suffix}" / obj for obj in objects}
     runs = {
@@ -439,7 +461,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "imitation",
         help="imitation error (the paper's Table I) of a checkpoint on a dataset split",
-        description="e_pick and e_place per object: pixel distance to the oracle over the image diagonal.",
+        description="e_pick and e_place per object, over all its frames of the split and over those of "
+        "each goal shape: pixel distance to the oracle over the image diagonal.",
     )
     p.add_argument("--policy.path", dest="policy_path", required=True, help="checkpoint folder or Hub id")
     _add_dataset_arguments(p)
@@ -483,7 +506,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         help="held-out tasks whose goals are drawn from these shapes only, each object from its own "
         "(rope: line L V N random; ring: circle square moved random; lerobot-eval's --env.goal_shapes), "
         "to measure one kind of goal on many tasks; other tasks than the usual ones, so their own "
-        "folders and summary_..._goal_shapes_<shapes>.json. The imitation error stays the whole split's",
+        "folders and summary_..._goal_shapes_<shapes>.json; the imitation error is then that of the "
+        "split's frames of those shapes",
     )
     p.add_argument(
         "--eval-batch-size", type=_positive_int, default=2, help="envs lerobot-eval runs in parallel"

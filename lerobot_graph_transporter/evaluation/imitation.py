@@ -8,7 +8,7 @@ import numpy as np
 import torch
 from gym_deformable import camera
 
-from lerobot_graph_transporter.demonstrations.generate import VIDEO_BACKEND, load_sidecar
+from lerobot_graph_transporter.demonstrations.generate import VIDEO_BACKEND, episode_goal_shapes, load_sidecar
 from lerobot_graph_transporter.evaluation.metrics import imitation_error
 from lerobot_graph_transporter.inference_overrides import InferenceOverrides
 
@@ -44,7 +44,9 @@ def evaluate_imitation(
     progress: bool = True,
     overrides: InferenceOverrides | None = None,
 ) -> dict[str, dict[str, float]]:
-    """``{object: {"e_pick", "e_place", "n_frames"}}`` over every frame of the split."""
+    """``{object: {"e_pick", "e_place", "n_frames", "by_shape": {shape: {"e_pick", "e_place",
+    "n_frames"}}}}`` over every frame of the split, and over the frames of each goal shape (where
+    a model fails is mostly which goals, docs/benchmarks.md section 3)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm.auto import tqdm
 
@@ -52,12 +54,14 @@ def evaluate_imitation(
     episode_object = {e["episode_index"]: e["object"] for e in sidecar["episodes"] if e["split"] == split}
     if not episode_object:
         raise ValueError(f"{root} has no episodes in split {split!r}")
+    episode_shape = episode_goal_shapes(Path(root), split, progress=progress)
     policy, preprocessor, _ = load_policy(policy_path, device, overrides)
     dataset = LeRobotDataset(repo_id, root=root, episodes=sorted(episode_object), video_backend=VIDEO_BACKEND)
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
     errors: dict[str, dict[str, list[np.ndarray]]] = {}
     for batch in tqdm(loader, desc=f"imitation error ({split})", disable=not progress):
         objects = [episode_object[int(i)] for i in batch["episode_index"]]
+        shapes = [episode_shape[int(i)] for i in batch["episode_index"]]
         oracle = batch["action"].numpy()
         inputs = preprocessor(dict(batch))
         predicted = policy.select_action(inputs).cpu().numpy()
@@ -74,15 +78,38 @@ def evaluate_imitation(
             height,
             width,
         )
-        for obj, ep, el in zip(objects, e_pick, e_place, strict=True):
-            errors.setdefault(obj, {"pick": [], "place": []})
-            errors[obj]["pick"].append(ep)
-            errors[obj]["place"].append(el)
-    return {
-        obj: {
-            "e_pick": float(np.mean(v["pick"])),
-            "e_place": float(np.mean(v["place"])),
-            "n_frames": len(v["pick"]),
+        for obj, shape, ep, el in zip(objects, shapes, e_pick, e_place, strict=True):
+            for key in (obj, (obj, shape)):
+                errors.setdefault(key, {"pick": [], "place": []})
+                errors[key]["pick"].append(ep)
+                errors[key]["place"].append(el)
+
+    def mean(frames: dict[str, list]) -> dict:
+        return {
+            "e_pick": float(np.mean(frames["pick"])),
+            "e_place": float(np.mean(frames["place"])),
+            "n_frames": len(frames["pick"]),
         }
-        for obj, v in errors.items()
+
+    out = {obj: mean(v) for obj, v in errors.items() if isinstance(obj, str)}
+    per_shape = sorted((k, v) for k, v in errors.items() if isinstance(k, tuple))
+    for obj in out:
+        out[obj]["by_shape"] = {shape: mean(v) for (o, shape), v in per_shape if o == obj}
+    return out
+
+
+def errors_of_shapes(errors: dict, shapes: tuple[str, ...]) -> dict:
+    """One object's ``evaluate_imitation`` entry restricted to the frames of ``shapes``
+    (frame-weighted, as over the whole split); None when the split has no frame of them, or
+    ``errors`` was measured before the errors per shape were (no ``by_shape``)."""
+    if "by_shape" not in errors:
+        return None
+    parts = [errors["by_shape"][s] for s in shapes if s in errors["by_shape"]]
+    frames = sum(p["n_frames"] for p in parts)
+    if not frames:
+        return None
+    return {
+        "e_pick": sum(p["e_pick"] * p["n_frames"] for p in parts) / frames,
+        "e_place": sum(p["e_place"] * p["n_frames"] for p in parts) / frames,
+        "n_frames": frames,
     }

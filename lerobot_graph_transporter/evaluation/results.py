@@ -185,6 +185,7 @@ def results_markdown(ours: dict, context: dict) -> str:
                 + (f"{mean_actions:.1f} |" if mean_actions is not None else "n/a |")
             )
     lines += _paired_lines(ours, titles)
+    lines += _shape_lines(ours, titles)
     notes = context.get("notes")
     if notes:
         lines += ["", NOTES_HEADING, "", notes]
@@ -223,6 +224,38 @@ def _paired_lines(ours: dict, titles: dict[str, str], reference: str = "graph_tr
         "|---|---|---|---|---|",
         *rows,
     ]
+
+
+def _shape_lines(ours: dict, titles: dict[str, str]) -> list[str]:
+    """Each row's imitation errors over the test frames of each goal shape, one table per object
+    (shapes in the env's order): which goals a model misses, beside the success per row."""
+    from gym_deformable.tasks import goal_shapes_for
+
+    lines: list[str] = []
+    for obj in OBJECTS:
+        measured = ((m, ours[m].get(obj, {}).get("by_shape")) for m in row_order(ours))
+        rows = [(m, by_shape) for m, by_shape in measured if by_shape]
+        if not rows:
+            continue
+        frames: dict[str, int] = {}
+        for _, by_shape in rows:
+            for shape, part in by_shape.items():
+                frames.setdefault(shape, part["n_frames"])
+        shapes = [s for s in goal_shapes_for(obj == "ring") if s in frames]
+        lines += [
+            "",
+            f"## Imitation error per goal shape, {obj} (e_pick / e_place on the test split's frames of each)",
+            "",
+            "| model | " + " | ".join(f"{s} ({frames[s]} frames)" for s in shapes) + " |",
+            "|---|" + "---|" * len(shapes),
+        ]
+        for model, by_shape in rows:
+            cells = [
+                f"{cell(by_shape[s]['e_pick'])} / {cell(by_shape[s]['e_place'])}" if s in by_shape else "n/a"
+                for s in shapes
+            ]
+            lines.append(f"| {titles.get(model, model)} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def read_notes(results_dir: Path) -> str | None:
