@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from gym_deformable import camera
+from gym_deformable.tasks import goal_shapes_for
 
 from lerobot_graph_transporter.demonstrations.generate import VIDEO_BACKEND, episode_goal_shapes, load_sidecar
 from lerobot_graph_transporter.evaluation.metrics import imitation_error
@@ -43,7 +44,7 @@ def evaluate_imitation(
     device: str = "cpu",
     progress: bool = True,
     overrides: InferenceOverrides | None = None,
-) -> dict[str, dict[str, float]]:
+) -> dict[str, dict]:
     """``{object: {"e_pick", "e_place", "n_frames", "by_shape": {shape: {"e_pick", "e_place",
     "n_frames"}}}}`` over every frame of the split, and over the frames of each goal shape (where
     a model fails is mostly which goals, docs/benchmarks.md section 3)."""
@@ -58,7 +59,8 @@ def evaluate_imitation(
     policy, preprocessor, _ = load_policy(policy_path, device, overrides)
     dataset = LeRobotDataset(repo_id, root=root, episodes=sorted(episode_object), video_backend=VIDEO_BACKEND)
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
-    errors: dict[str, dict[str, list[np.ndarray]]] = {}
+    whole: dict[str, dict[str, list]] = {}
+    parts: dict[tuple[str, str], dict[str, list]] = {}
     for batch in tqdm(loader, desc=f"imitation error ({split})", disable=not progress):
         objects = [episode_object[int(i)] for i in batch["episode_index"]]
         shapes = [episode_shape[int(i)] for i in batch["episode_index"]]
@@ -79,10 +81,10 @@ def evaluate_imitation(
             width,
         )
         for obj, shape, ep, el in zip(objects, shapes, e_pick, e_place, strict=True):
-            for key in (obj, (obj, shape)):
-                errors.setdefault(key, {"pick": [], "place": []})
-                errors[key]["pick"].append(ep)
-                errors[key]["place"].append(el)
+            for frames in (whole.setdefault(obj, {"pick": [], "place": []}),
+                           parts.setdefault((obj, shape), {"pick": [], "place": []})):
+                frames["pick"].append(ep)
+                frames["place"].append(el)
 
     def mean(frames: dict[str, list]) -> dict:
         return {
@@ -91,14 +93,15 @@ def evaluate_imitation(
             "n_frames": len(frames["pick"]),
         }
 
-    out = {obj: mean(v) for obj, v in errors.items() if isinstance(obj, str)}
-    per_shape = sorted((k, v) for k, v in errors.items() if isinstance(k, tuple))
-    for obj in out:
-        out[obj]["by_shape"] = {shape: mean(v) for (o, shape), v in per_shape if o == obj}
+    out = {}
+    for obj, frames in whole.items():
+        order = goal_shapes_for(obj == "ring")  # the env's order of the object's shapes
+        mine = sorted((shape for o, shape in parts if o == obj), key=order.index)
+        out[obj] = {**mean(frames), "by_shape": {shape: mean(parts[obj, shape]) for shape in mine}}
     return out
 
 
-def errors_of_shapes(errors: dict, shapes: tuple[str, ...]) -> dict:
+def errors_of_shapes(errors: dict, shapes: tuple[str, ...]) -> dict | None:
     """One object's ``evaluate_imitation`` entry restricted to the frames of ``shapes``
     (frame-weighted, as over the whole split); None when the split has no frame of them, or
     ``errors`` was measured before the errors per shape were (no ``by_shape``)."""
