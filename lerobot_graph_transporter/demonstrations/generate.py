@@ -3,8 +3,7 @@
 Layout on disk, for ``--root out/ds``:
 - ``out/ds/``: the LeRobotDataset (``LeRobotDataset(repo_id, root="out/ds")``), with our
   bookkeeping in ``meta/graph_transporter.json`` (object, split, seed, goal shape of every
-  episode) and the
-  sequence-length figure ``sequence_lengths.png`` / ``sequence_lengths.md``.
+  episode) and the sequence-length figure ``sequence_lengths.png`` / ``sequence_lengths.md``.
 - ``out/ds.episodes/``: one file per finished task plus ``plan.json``. This is what makes a run
   resumable; it can be deleted once the dataset is complete.
 """

@@ -29,30 +29,11 @@ def _cmd_imitation(args: argparse.Namespace) -> int:
     )
     print(f"| object | goal shape | e_pick | e_place | frames ({args.split}) |\n|---|---|---|---|---|")
     for obj, e in errors.items():
-        print(f"| {obj} | all | {e['e_pick']:.3f} | {e['e_place']:.3f} | {e['n_frames']} |")
-        for shape, part in e["by_shape"].items():
+        for shape, part in [("all", e), *e["by_shape"].items()]:
             print(f"| {obj} | {shape} | {part['e_pick']:.3f} | {part['e_place']:.3f} | {part['n_frames']} |")
     if args.output:
         Path(args.output).write_text(json.dumps(errors, indent=2))
     return 0
-
-
-def _errors_of_goal_shapes(errors: dict, goal_shapes: list[str]) -> dict:
-    """Each object's imitation errors over its split frames of ``--goal-shapes`` (its own of
-    them; an object with none of them, or whose split has no such frame, is left out: n/a)."""
-    from lerobot_graph_transporter.demonstrations.plan import goal_shapes_by_object
-    from lerobot_graph_transporter.evaluation.imitation import errors_of_shapes
-
-    out = {}
-    for obj, e in errors.items():
-        try:
-            own = goal_shapes_by_object(goal_shapes, (obj,))[obj]
-        except ValueError:  # none of the shapes is this object's
-            continue
-        part = errors_of_shapes(e, own)
-        if part is not None:
-            out[obj] = part
-    return out
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
@@ -89,8 +70,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         errors = imitation_errors(args.policy_path, args.dataset_root, args.dataset_repo_id, imitation_cache,
                                   split=args.split, device=args.device, overrides=overrides,
                                   threads=args.threads, per_shape=shapes is not None)
-        if shapes is not None:
-            errors = _errors_of_goal_shapes(errors, args.goal_shapes)
+        if shapes is not None:  # an object's by_shape holds its own shapes only: others add no frame
+            from lerobot_graph_transporter.evaluation.imitation import errors_of_shapes
+
+            parts = {obj: errors_of_shapes(e, tuple(args.goal_shapes)) for obj, e in errors.items()}
+            errors = {obj: part for obj, part in parts.items() if part is not None}
     # The objects' lerobot-eval runs, --jobs at a time (in turn with --jobs 1).
     outs = {obj: args.output_dir / f"eval{eval_suffix}" / obj for obj in objects}
     runs = {
