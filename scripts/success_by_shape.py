@@ -1,6 +1,7 @@
 """Success per goal shape: which of the env's task families an evaluated checkpoint fails on.
 
-``graph-transporter evaluate`` reports one success rate per object, but the tasks are drawn from
+``graph-transporter evaluate`` prints one run's success per goal shape; this sets several runs
+(pooled task sets too, and files written before evaluate did) side by side. The tasks are drawn from
 several goal shapes (rope: line, L, V, N, random; ring: circle, square, moved, random;
 ``gym_deformable.tasks``) that differ in difficulty. Task ``i`` of an evaluation is the env reset
 with seed ``seed + i`` (lerobot-eval's seeding), so this resets the env at each of those seeds
@@ -20,31 +21,11 @@ from __future__ import annotations
 
 import argparse
 from collections import Counter
-from functools import cache
 
+from lerobot_graph_transporter.demonstrations.episodes import goal_shape_at as goal_shape
 from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED
 from lerobot_graph_transporter.evaluation.commands import common_objects, load_group
 from lerobot_graph_transporter.evaluation.results import OBJECTS
-
-TASK_IDS = {"rope": "gym_deformable/Rope-v0", "ring": "gym_deformable/RopeRing-v0"}
-
-
-@cache
-def _env(obj: str, goal_shapes: tuple[str, ...] | None = None):
-    import gym_deformable  # noqa: F401  (registers the ids)
-    import gymnasium as gym
-
-    kwargs = {} if goal_shapes is None else {"goal_shapes": list(goal_shapes)}
-    return gym.make(TASK_IDS[obj], **kwargs).unwrapped
-
-
-@cache
-def goal_shape(obj: str, seed: int, goal_shapes: tuple[str, ...] | None = None) -> str:
-    """The goal shape of the task at ``seed``, drawn as the evaluation drew it (``evaluate
-    --goal-shapes`` runs draw from their shapes only)."""
-    env = _env(obj, goal_shapes)
-    env.reset(seed=seed)
-    return env.task_plan.shape
 
 
 def _shapes_of(run: dict, obj: str) -> tuple[str, ...] | None:

@@ -336,6 +336,29 @@ def test_shards_merge_with_lerobots_aggregation(tmp_path, tiny_plan, tiny_datase
     generate(overlapping, TINY_REPO_ID, tiny_plan, workers=1, task_range="1:2", progress=False)
     with pytest.raises(ValueError, match="overlap"):
         merge([a, overlapping], tmp_path / "again", "test/again")
+    # a merge of a merge keeps each episode's own source (so its plan, its goal shapes) and sees
+    # an overlap inside the merged input
+    from dataclasses import replace
+
+    n_goals = tmp_path / "n_goals"
+    generate(n_goals, TINY_REPO_ID, replace(tiny_plan, objects=("rope",), goal_shapes=("N",), seed=9),
+             workers=1, task_range="0:1", progress=False)
+    again = tmp_path / "merged_again"
+    merge([merged, n_goals], again, "test/merged_again")
+    sidecar = load_sidecar(again)
+    assert [s["root"] for s in sidecar["sources"]] == [str(a), str(b), str(n_goals)]
+    inputs = [load_sidecar(p) for p in (a, b, n_goals)]
+    originals = [e for c in inputs for e in c["episodes"]]
+    sizes = [len(c["episodes"]) for c in inputs]
+    assert [e["source"] for e in sidecar["episodes"]] == [k for k, n in enumerate(sizes) for _ in range(n)]
+    assert [e["seed"] for e in sidecar["episodes"]] == [e["seed"] for e in originals]
+    for e in sidecar["episodes"]:
+        del e["goal_shape"]  # as datasets generated before episodes kept it: drawn with their plans
+    (again / SIDECAR).write_text(json.dumps(sidecar))
+    assert episode_goal_shapes(again) == {i: e["goal_shape"] for i, e in enumerate(originals)}
+    assert originals[-1]["goal_shape"] == "N" and inputs[2]["plan"]["goal_shapes"] == ["N"]
+    with pytest.raises(ValueError, match="overlap"):
+        merge([merged, overlapping], tmp_path / "overlap_inside", "test/overlap_inside")
 
 
 def test_episodes_into_a_closed_pipe_exits_quietly(tiny_dataset):

@@ -525,6 +525,7 @@ def test_evaluate_goal_shapes_draws_other_tasks_into_their_own_folders(tmp_path,
     assert "--env.goal_shapes=[V,N]" in commands[-1]  # the rope's own order, however spelled
     summary = json.loads((tmp_path / "summary_goal_shapes_V_N.json").read_text())
     assert summary["goal_shapes"] == {"rope": ["V", "N"]} and summary["rope"]["goal_shapes"] == ["V", "N"]
+    assert set(summary["rope"]["success_by_shape"]) <= {"V", "N"}  # drawn as the shaped env drew them
     beside = tmp_path / "eval_goal_shapes_V_N" / "rope" / "goal_shapes.json"
     assert json.loads(beside.read_text()) == ["V", "N"]
     assert json.loads((tmp_path / "summary.json").read_text())["rope"]["goal_shapes"] is None
@@ -540,6 +541,50 @@ def test_evaluate_goal_shapes_draws_other_tasks_into_their_own_folders(tmp_path,
     n_runs = len(commands)
     assert cli_main([*args, "--goal-shapes", "N"]) == 2
     assert "none of the ring's shapes" in capsys.readouterr().err and len(commands) == n_runs
+
+
+def test_evaluate_reports_the_success_per_goal_shape_of_each_task(tmp_path, monkeypatch, capsys):
+    """Task i's goal shape is the env's draw at seed + i (lerobot-eval's seeding): drawn once, kept
+    beside the run and read back; the summary and the printed table count successes per shape."""
+    import gym_deformable  # noqa: F401  (registers the ids)
+    import gymnasium as gym
+
+    from lerobot_graph_transporter.cli import main as cli_main
+    from lerobot_graph_transporter.evaluation.checkpoint import EPISODE_SHAPES_FILE
+
+    monkeypatch.setattr(lerobot_runs, "_run_logged", lambda cmd, *args, **kwargs: _fake_eval_info(cmd))
+    ckpt = _checkpoint_files(tmp_path / "ckpt")
+    args = ["evaluate", f"--policy.path={ckpt}", f"--output-dir={tmp_path}", "--eval-episodes=2",
+            "--no-imitation", "--seed=7"]
+    assert cli_main(args) == 0
+    printed = capsys.readouterr().out
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    for obj, task_id in (("rope", "gym_deformable/Rope-v0"), ("ring", "gym_deformable/RopeRing-v0")):
+        env = gym.make(task_id).unwrapped
+        shapes = []
+        for seed in (7, 8):
+            env.reset(seed=seed)
+            shapes.append(env.task_plan.shape)
+        env.close()
+        by_shape = summary[obj]["success_by_shape"]
+        assert set(by_shape) == set(shapes)
+        for shape in set(shapes):  # the fake run solved its first task only
+            tasks, solved = shapes.count(shape), int(shapes[0] == shape)
+            assert (by_shape[shape]["n_tasks"], by_shape[shape]["successes"]) == (tasks, solved)
+            assert f"| {obj} | {shape} | {solved} / {tasks} |" in printed
+        beside = json.loads((tmp_path / "eval" / obj / EPISODE_SHAPES_FILE).read_text())
+        assert beside == {"seed": 7, "n_tasks": 2, "goal_shapes": None, "shapes": shapes}
+    # read back, not drawn again: planted shapes come back; a record of other tasks is not used
+    record = tmp_path / "eval" / "rope" / EPISODE_SHAPES_FILE
+    record.write_text(json.dumps({"seed": 7, "n_tasks": 2, "goal_shapes": None, "shapes": ["N", "N"]}))
+    assert cli_main(args) == 0
+    rope = json.loads((tmp_path / "summary.json").read_text())["rope"]
+    assert rope["success_by_shape"] == {"N": {"n_tasks": 2, "successes": 1, "success_rate": 0.5}}
+    record.write_text(json.dumps({"seed": 8, "n_tasks": 2, "goal_shapes": None, "shapes": ["N", "N"]}))
+    assert cli_main(args) == 0
+    assert json.loads(record.read_text())["seed"] == 7
+    drawn = json.loads((tmp_path / "summary.json").read_text())["rope"]["success_by_shape"]
+    assert drawn == summary["rope"]["success_by_shape"]
 
 
 def test_evaluate_goal_shapes_measures_the_imitation_error_on_those_shapes_frames(tmp_path, monkeypatch):

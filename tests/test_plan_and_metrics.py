@@ -213,6 +213,35 @@ def test_results_markdown_gives_the_imitation_error_per_goal_shape():
     assert "per goal shape" not in results_markdown(_fake_results(), {})
 
 
+def test_results_markdown_gives_the_success_per_goal_shape():
+    results = _fake_results()
+    results["graph_transporter"]["ring"]["success_by_shape"] = {
+        "circle": {"n_tasks": 4, "successes": 3, "success_rate": 0.75},
+        "moved": {"n_tasks": 2, "successes": 0, "success_rate": 0.0},
+    }
+    moved = {"n_tasks": 2, "successes": 1, "success_rate": 0.5}
+    results["baseline"]["ring"] = {"success_by_shape": {"moved": moved}}
+    md = results_markdown(results, {})
+    assert "## Success per goal shape, ring" in md
+    assert "| model | circle (4 tasks) | moved (2 tasks) |" in md  # the env's order of the ring's shapes
+    assert "| Graph-Transporter | 3 (75 %) | 0 (0 %) |" in md
+    assert "| Transporter without graph | n/a | 1 (50 %) |" in md
+    assert "Success per goal shape, rope" not in md
+    assert "Success per goal shape" not in results_markdown(_fake_results(), {})
+
+
+def test_success_per_goal_shape_counts_each_tasks_shape():
+    from lerobot_graph_transporter.evaluation.checkpoint import success_by_shape
+
+    ok = [True, False, True, True, False]
+    by_shape = success_by_shape("rope", ok, ["N", "line", "N", "random", "N"])
+    assert list(by_shape) == ["line", "N", "random"]  # the env's order; V and L drew no task
+    assert by_shape["N"] == {"n_tasks": 3, "successes": 2, "success_rate": 2 / 3}
+    assert by_shape["line"]["successes"] == 0 and by_shape["random"]["success_rate"] == 1.0
+    with pytest.raises(ValueError, match="5 episodes but 4 goal shapes"):
+        success_by_shape("rope", ok, ["N"] * 4)
+
+
 def test_results_markdown_pairs_models_task_by_task():
     results = _fake_results()
     graph = [True] * 9 + [False]
@@ -397,6 +426,11 @@ def test_reproduce_adds_a_row_per_inference_masks_setting_of_the_same_checkpoint
     assert f"| {title} | ours | 0.050 | 0.040 |" in md
     assert f"| {title} | rope | n/a | 100 % |" in md
     assert f"| {title} | rope | 3 | 0 | {mcnemar_exact_p(3, 0):.3f} |" in md
+    # every row's success per goal shape of the same tasks, in results.md (not results.json)
+    by_shape = ours["graph_transporter_goal_mask_off"]["rope"]["success_by_shape"]
+    assert sum(part["successes"] for part in by_shape.values()) == 4
+    assert ours["baseline"]["rope"]["success_by_shape"].keys() == by_shape.keys()
+    assert "## Success per goal shape, rope" in md and "success_by_shape" not in json.dumps(data)
 
     # one at a time (--eval-jobs 1): each with every core, as before side by side existed
     runs.clear()

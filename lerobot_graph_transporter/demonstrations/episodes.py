@@ -8,6 +8,7 @@ open until ``finalize()``; a killed process would corrupt it).
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from dataclasses import asdict, dataclass, replace
@@ -67,9 +68,12 @@ def _env_for(obj: str, goal_shapes: tuple[str, ...] | None = None):
     return _ENV_CACHE[key]
 
 
+@functools.cache
 def goal_shape_at(obj: str, seed: int, goal_shapes: tuple[str, ...] | None = None) -> str:
     """The goal shape of the task ``obj``'s env (drawing from ``goal_shapes``) poses at ``seed``:
-    the shape of an episode recorded before episodes kept theirs (``EpisodeResult.goal_shape``)."""
+    the shape of an episode recorded before episodes kept theirs (``EpisodeResult.goal_shape``),
+    or of a held-out task of lerobot-eval (which keeps none). Kept per process: several
+    evaluations of one run's rows share their tasks."""
     env = _env_for(obj, goal_shapes)
     env.reset(seed=seed)
     return env.task_plan.shape

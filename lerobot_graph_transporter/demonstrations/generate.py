@@ -498,11 +498,21 @@ def merge(shards: list[Path], root: Path, repo_id: str) -> GenerationReport:
     if len({Path(s).resolve() for s in shards}) < len(shards):
         raise ValueError(f"a dataset is listed twice: {[str(s) for s in shards]}")
     sidecars = [load_sidecar(Path(s)) for s in shards]
+    # A merged input brings its own sources, so that each episode of a merge of merges still
+    # knows the plan it was generated with (its goal shapes, say) and overlaps are seen inside it.
+    sources: list[dict] = []
+    episodes: list[dict] = []
+    for shard, sidecar in zip(shards, sidecars, strict=True):
+        inner = sidecar.get("sources") or [
+            {"root": str(shard), "plan": sidecar["plan"], "task_range": sidecar["task_range"]}
+        ]
+        for e in sidecar["episodes"]:
+            source = len(sources) + (e.get("source", 0) if "sources" in sidecar else 0)
+            episodes.append({**e, "episode_index": len(episodes), "source": source})
+        sources += inner
     by_plan: dict[str, list[tuple[int, int]]] = {}
-    for sidecar in sidecars:
-        by_plan.setdefault(json.dumps(sidecar["plan"], sort_keys=True), []).append(
-            tuple(sidecar["task_range"])
-        )
+    for source in sources:
+        by_plan.setdefault(json.dumps(source["plan"], sort_keys=True), []).append(tuple(source["task_range"]))
     for ranges in by_plan.values():
         ranges.sort()
         for (_, end), (start, _) in zip(ranges, ranges[1:], strict=False):
@@ -514,18 +524,11 @@ def merge(shards: list[Path], root: Path, repo_id: str) -> GenerationReport:
         roots=[Path(s) for s in shards],
         aggr_root=root,
     )
-    episodes: list[dict] = []
-    for source, sidecar in enumerate(sidecars):
-        for e in sidecar["episodes"]:
-            episodes.append({**e, "episode_index": len(episodes), "source": source})
-    ranges = sorted(tuple(s["task_range"]) for s in sidecars)
+    ranges = sorted(tuple(s["task_range"]) for s in sources)
     merged = {
         "plan": sidecars[0]["plan"],
         "task_range": [ranges[0][0], ranges[-1][1]],
-        "sources": [
-            {"root": str(s), "plan": c["plan"], "task_range": c["task_range"]}
-            for s, c in zip(shards, sidecars, strict=True)
-        ],
+        "sources": sources,
         "skipped": sum(s["skipped"] for s in sidecars),
         "dropped": sum(s["dropped"] for s in sidecars),
         "lost_slots": sum(s.get("lost_slots", 0) for s in sidecars),

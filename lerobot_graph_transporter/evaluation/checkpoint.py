@@ -146,6 +146,67 @@ def held_out_success(
     return summary
 
 
+EPISODE_SHAPES_FILE = "episode_goal_shapes.json"
+"""Beside an object's lerobot-eval output: the goal shape of each of its tasks (drawn once)."""
+
+
+def episode_shapes(
+    obj: str, out: Path, n_tasks: int, seed: int = EVAL_SEED, goal_shapes: tuple[str, ...] | None = None,
+    progress: bool = True,
+) -> list[str]:
+    """The goal shape of each of the ``n_tasks`` held-out tasks of ``out``'s lerobot-eval run.
+
+    lerobot-eval resets task ``i`` with seed ``seed + i`` and keeps no shape, so the env is reset
+    at those seeds (with ``goal_shapes``, as the run drew them; about 0.3 s a task) and the
+    shapes are kept beside the run, to be read back when seed, count and shapes match."""
+    from tqdm.auto import tqdm
+
+    from lerobot_graph_transporter.demonstrations.episodes import goal_shape_at
+
+    path = Path(out) / EPISODE_SHAPES_FILE
+    asked = None if goal_shapes is None else list(goal_shapes)
+    key = {"seed": seed, "n_tasks": n_tasks, "goal_shapes": asked}
+    if path.is_file():
+        cached = json.loads(path.read_text())
+        if {k: cached.get(k) for k in key} == key:
+            return cached["shapes"]
+    seeds = range(seed, seed + n_tasks)
+    shapes = [
+        goal_shape_at(obj, s, goal_shapes)
+        for s in tqdm(seeds, desc=f"{obj}: goal shapes of the tasks (env resets)", disable=not progress)
+    ]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({**key, "shapes": shapes}) + "\n")
+    return shapes
+
+
+def success_by_shape(obj: str, successes: list[bool], shapes: list[str]) -> dict[str, dict]:
+    """``{shape: {n_tasks, successes, success_rate}}`` in the env's order of shapes: which task
+    families a checkpoint fails on (a shape no task drew is left out)."""
+    from gym_deformable.tasks import goal_shapes_for
+
+    if len(successes) != len(shapes):
+        raise ValueError(f"{len(successes)} episodes but {len(shapes)} goal shapes")
+    out = {}
+    for shape in goal_shapes_for(obj == "ring"):
+        solved = [bool(ok) for ok, s in zip(successes, shapes, strict=True) if s == shape]
+        if solved:
+            k = sum(solved)
+            out[shape] = {"n_tasks": len(solved), "successes": k, "success_rate": k / len(solved)}
+    return out
+
+
+def add_success_by_shape(
+    obj: str, out: Path, summary: dict, seed: int = EVAL_SEED, progress: bool = True
+) -> dict:
+    """``summary`` (``held_out_success``'s, of the run in ``out``) with its ``success_by_shape``;
+    in the calling process, not beside a run in flight (one env per object per process)."""
+    shapes = episode_shapes(obj, out, summary["n_tasks"], seed,
+                            None if summary.get("goal_shapes") is None else tuple(summary["goal_shapes"]),
+                            progress=progress)
+    return {**summary, "success_by_shape": success_by_shape(obj, summary["episode_successes"], shapes)}
+
+
 def eval_done(out: Path) -> bool:
     """Whether ``out`` holds a finished lerobot-eval run (``held_out_success`` then only reads it)."""
     return (Path(out) / "eval_info.json").exists()

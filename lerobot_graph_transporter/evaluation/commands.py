@@ -41,6 +41,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from lerobot_graph_transporter.evaluation import lerobot_runs
     from lerobot_graph_transporter.evaluation.checkpoint import (
         ENV_TASKS,
+        add_success_by_shape,
         eval_done,
         held_out_success,
         imitation_errors,
@@ -103,6 +104,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             continue
         objects += (obj,)
         print(f"{obj}: kept from an earlier run in {out}", flush=True)
+    # Which goal shapes fail: each task's shape, drawn here in turn (no lerobot-eval in flight).
+    for obj in objects:
+        out = args.output_dir / f"eval{eval_suffix}" / obj
+        successes[obj] = add_success_by_shape(obj, out, successes[obj], seed=args.seed)
     # A dataset without one of the objects (generate --objects) leaves its errors n/a.
     measured = {obj: {**errors.get(obj, {}), **successes[obj]} for obj in objects}
     lines = [
@@ -118,6 +123,12 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             f"{100 * lo:.0f}-{100 * hi:.0f} % | {m['n_tasks']} | "
             + (f"{actions:.1f} |" if actions is not None else "n/a |")
         )
+    lines += ["", "| object | goal shape | solved / tasks | success | 95 % CI |", "|---|---|---|---|---|"]
+    for obj, m in measured.items():
+        for shape, part in m["success_by_shape"].items():
+            lo, hi = wilson_interval(part["successes"], part["n_tasks"])
+            lines.append(f"| {obj} | {shape} | {part['successes']} / {part['n_tasks']} | "
+                         f"{cell(part['success_rate'], pct=True)} | {100 * lo:.0f}-{100 * hi:.0f} % |")
     print("\n".join(lines))
     summary = args.output_dir / f"summary{eval_suffix}.json"
     summary.write_text(

@@ -33,6 +33,7 @@ from lerobot_graph_transporter.evaluation import figures, lerobot_runs
 from lerobot_graph_transporter.evaluation.checkpoint import (
     ENV_TASKS,
     EVAL_SEED,
+    add_success_by_shape,
     eval_done,
     held_out_success,
     imitation_errors,
@@ -424,6 +425,12 @@ def reproduce(
         for name, summary in measured.items():
             key, obj = name.split("/")
             ours[key].setdefault(obj, {}).update(summary)
+    # Which goal shapes each row fails: the tasks' shapes, drawn once here (every row shares them).
+    for key, *_ in evaluations:
+        for obj in ENV_TASKS:
+            ours[key][obj] = add_success_by_shape(
+                obj, output_dir / "eval" / key / obj, ours[key][obj], seed=preset.eval_seed, progress=progress
+            )
 
     print("[4/4] results and figures", flush=True)
     figure_dir = results_dir / "figures"

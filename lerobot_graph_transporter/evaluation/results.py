@@ -185,6 +185,7 @@ def results_markdown(ours: dict, context: dict) -> str:
                 + (f"{mean_actions:.1f} |" if mean_actions is not None else "n/a |")
             )
     lines += _paired_lines(ours, titles)
+    lines += _success_shape_lines(ours, titles)
     lines += _shape_lines(ours, titles)
     notes = context.get("notes")
     if notes:
@@ -226,34 +227,53 @@ def _paired_lines(ours: dict, titles: dict[str, str], reference: str = "graph_tr
     ]
 
 
+def _success_shape_lines(ours: dict, titles: dict[str, str]) -> list[str]:
+    """Each row's success on the held-out tasks of each goal shape (every row ran the same tasks)."""
+    return _per_shape_tables(
+        ours, titles, "success_by_shape", ("n_tasks", "tasks"),
+        "Success per goal shape, {obj} (solved of the held-out tasks of each)",
+        lambda part: f"{part['successes']} ({cell(part['success_rate'], pct=True)})",
+    )
+
+
 def _shape_lines(ours: dict, titles: dict[str, str]) -> list[str]:
-    """Each row's imitation errors over the test frames of each goal shape, one table per object
-    (shapes in the env's order): which goals a model misses, beside the success per row."""
+    """Each row's imitation errors over the test frames of each goal shape: which goals a model
+    misses, beside the success per row."""
+    return _per_shape_tables(
+        ours, titles, "by_shape", ("n_frames", "frames"),
+        "Imitation error per goal shape, {obj} (e_pick / e_place on the test split's frames of each)",
+        lambda part: f"{cell(part['e_pick'])} / {cell(part['e_place'])}",
+    )
+
+
+def _per_shape_tables(
+    ours: dict, titles: dict[str, str], field: str, count: tuple[str, str], heading: str, show
+) -> list[str]:
+    """One table per object of each row's ``field`` (``{shape: part}``), shapes in the env's order
+    as columns headed with the first row's ``count`` of each; ``show(part)`` is a cell."""
     from gym_deformable.tasks import goal_shapes_for
 
+    key, unit = count
     lines: list[str] = []
     for obj in OBJECTS:
-        measured = ((m, ours[m].get(obj, {}).get("by_shape")) for m in row_order(ours))
+        measured = ((m, ours[m].get(obj, {}).get(field)) for m in row_order(ours))
         rows = [(m, by_shape) for m, by_shape in measured if by_shape]
         if not rows:
             continue
-        frames: dict[str, int] = {}
+        counts: dict[str, int] = {}
         for _, by_shape in rows:
             for shape, part in by_shape.items():
-                frames.setdefault(shape, part["n_frames"])
-        shapes = [s for s in goal_shapes_for(obj == "ring") if s in frames]
+                counts.setdefault(shape, part[key])
+        shapes = [s for s in goal_shapes_for(obj == "ring") if s in counts]
         lines += [
             "",
-            f"## Imitation error per goal shape, {obj} (e_pick / e_place on the test split's frames of each)",
+            "## " + heading.format(obj=obj),
             "",
-            "| model | " + " | ".join(f"{s} ({frames[s]} frames)" for s in shapes) + " |",
+            "| model | " + " | ".join(f"{s} ({counts[s]} {unit})" for s in shapes) + " |",
             "|---|" + "---|" * len(shapes),
         ]
         for model, by_shape in rows:
-            cells = [
-                f"{cell(by_shape[s]['e_pick'])} / {cell(by_shape[s]['e_place'])}" if s in by_shape else "n/a"
-                for s in shapes
-            ]
+            cells = [show(by_shape[s]) if s in by_shape else "n/a" for s in shapes]
             lines.append(f"| {titles.get(model, model)} | " + " | ".join(cells) + " |")
     return lines
 
