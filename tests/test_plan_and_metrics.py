@@ -218,14 +218,16 @@ def test_results_markdown_gives_the_success_per_goal_shape():
     results["graph_transporter"]["ring"]["success_by_shape"] = {
         "circle": {"n_tasks": 4, "successes": 3, "success_rate": 0.75},
         "moved": {"n_tasks": 2, "successes": 0, "success_rate": 0.0},
+        "random": {"n_tasks": 1, "successes": 1, "success_rate": 1.0},
     }
     moved = {"n_tasks": 2, "successes": 1, "success_rate": 0.5}
     results["baseline"]["ring"] = {"success_by_shape": {"moved": moved}}
     md = results_markdown(results, {})
     assert "## Success per goal shape, ring" in md
-    assert "| model | circle (4 tasks) | moved (2 tasks) |" in md  # the env's order of the ring's shapes
-    assert "| Graph-Transporter | 3 (75 %) | 0 (0 %) |" in md
-    assert "| Transporter without graph | n/a | 1 (50 %) |" in md
+    # the env's order of the ring's shapes
+    assert "| model | circle (4 tasks) | moved (2 tasks) | random (1 task) |" in md
+    assert "| Graph-Transporter | 3 (75 %) | 0 (0 %) | 1 (100 %) |" in md
+    assert "| Transporter without graph | n/a | 1 (50 %) | n/a |" in md
     assert "Success per goal shape, rope" not in md
     assert "Success per goal shape" not in results_markdown(_fake_results(), {})
 

@@ -269,7 +269,8 @@ def _per_shape_tables(
             "",
             "## " + heading.format(obj=obj),
             "",
-            "| model | " + " | ".join(f"{s} ({counts[s]} {unit})" for s in shapes) + " |",
+            "| model | " + " | ".join(f"{s} ({counts[s]} {unit[:-1] if counts[s] == 1 else unit})"
+                                      for s in shapes) + " |",
             "|---|" + "---|" * len(shapes),
         ]
         for model, by_shape in rows:
