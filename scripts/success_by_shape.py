@@ -22,8 +22,8 @@ from __future__ import annotations
 import argparse
 from collections import Counter
 
-from lerobot_graph_transporter.demonstrations.episodes import goal_shape_at as goal_shape
-from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED
+from lerobot_graph_transporter.demonstrations.episodes import goal_shape_at
+from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED, success_by_shape
 from lerobot_graph_transporter.evaluation.commands import common_objects, load_group
 from lerobot_graph_transporter.evaluation.results import OBJECTS
 
@@ -37,11 +37,11 @@ def shape_counts(obj: str, runs: list[dict], default_seed: int) -> tuple[Counter
     """(solved, tasks) per shape, over the given runs of one group."""
     solved, tasks = Counter(), Counter()
     for run in runs:
-        seed = int(run.get("seed", default_seed))
-        for i, ok in enumerate(run[obj]["episode_successes"]):
-            shape = goal_shape(obj, seed + i, _shapes_of(run, obj))
-            tasks[shape] += 1
-            solved[shape] += bool(ok)
+        seed, successes = int(run.get("seed", default_seed)), run[obj]["episode_successes"]
+        shapes = [goal_shape_at(obj, seed + i, _shapes_of(run, obj)) for i in range(len(successes))]
+        for shape, part in success_by_shape(obj, successes, shapes).items():
+            tasks[shape] += part["n_tasks"]
+            solved[shape] += part["successes"]
     return solved, tasks
 
 
@@ -52,7 +52,7 @@ def _learn_shapes(runs: list[dict], default_seed: int) -> None:
     sets = task_sets(runs, default_seed)
     tasks = [(obj, seed + i, shapes) for obj, seed, n, shapes in sets for i in range(n)]
     for obj, seed, shapes in tqdm(tasks, desc="goal shapes (env resets)"):
-        goal_shape(obj, seed, shapes)
+        goal_shape_at(obj, seed, shapes)
 
 
 def task_sets(runs: list[dict], default_seed: int) -> list[tuple[str, int, int, tuple[str, ...] | None]]:

@@ -77,7 +77,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             parts = {obj: errors_of_shapes(e, tuple(args.goal_shapes)) for obj, e in errors.items()}
             errors = {obj: part for obj, part in parts.items() if part is not None}
     # The objects' lerobot-eval runs, --jobs at a time (in turn with --jobs 1).
-    outs = {obj: args.output_dir / f"eval{eval_suffix}" / obj for obj in objects}
+    eval_dir = args.output_dir / f"eval{eval_suffix}"  # one folder per object in it
+    outs = {obj: eval_dir / obj for obj in objects}
     runs = {
         obj: lerobot_runs.thread_capped(
             held_out_success, checkpoint=args.policy_path, obj=obj, out=out, eval_episodes=args.eval_episodes,
@@ -92,7 +93,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     # An object measured in this folder by an earlier run (same setting, same number of tasks)
     # stays in summary.json: ``--objects rope`` then ``--objects ring`` sums up both, as one run would.
     for obj in (o for o in ENV_TASKS if o not in objects):
-        out = args.output_dir / f"eval{eval_suffix}" / obj
+        out = eval_dir / obj
         if not eval_done(out):
             continue
         try:
@@ -106,8 +107,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         print(f"{obj}: kept from an earlier run in {out}", flush=True)
     # Which goal shapes fail: each task's shape, drawn here in turn (no lerobot-eval in flight).
     for obj in objects:
-        out = args.output_dir / f"eval{eval_suffix}" / obj
-        successes[obj] = add_success_by_shape(obj, out, successes[obj], seed=args.seed)
+        successes[obj] = add_success_by_shape(obj, eval_dir / obj, successes[obj], seed=args.seed)
     # A dataset without one of the objects (generate --objects) leaves its errors n/a.
     measured = {obj: {**errors.get(obj, {}), **successes[obj]} for obj in objects}
     lines = [
