@@ -548,14 +548,16 @@ def test_evaluate_reports_the_success_per_goal_shape_of_each_task(tmp_path, monk
     beside the run and read back; the summary and the printed table count successes per shape."""
     import gym_deformable  # noqa: F401  (registers the ids)
     import gymnasium as gym
+    from gym_deformable.fingerprint import simulation_fingerprint
 
     from lerobot_graph_transporter.cli import main as cli_main
-    from lerobot_graph_transporter.evaluation.checkpoint import EPISODE_SHAPES_FILE
+    from lerobot_graph_transporter.evaluation.checkpoint import EPISODE_SHAPES_FILE, FINGERPRINT_FILE
 
     monkeypatch.setattr(lerobot_runs, "_run_logged", lambda cmd, *args, **kwargs: _fake_eval_info(cmd))
     ckpt = _checkpoint_files(tmp_path / "ckpt")
     args = ["evaluate", f"--policy.path={ckpt}", f"--output-dir={tmp_path}", "--eval-episodes=2",
             "--no-imitation", "--seed=7"]
+    here = simulation_fingerprint()
     assert cli_main(args) == 0
     printed = capsys.readouterr().out
     summary = json.loads((tmp_path / "summary.json").read_text())
@@ -566,6 +568,8 @@ def test_evaluate_reports_the_success_per_goal_shape_of_each_task(tmp_path, monk
             env.reset(seed=seed)
             shapes.append(env.task_plan.shape)
         env.close()
+        if obj == "rope":
+            rope_shapes = shapes
         by_shape = summary[obj]["success_by_shape"]
         assert set(by_shape) == set(shapes)
         for shape in set(shapes):  # the fake run solved its first task only
@@ -573,18 +577,63 @@ def test_evaluate_reports_the_success_per_goal_shape_of_each_task(tmp_path, monk
             assert (by_shape[shape]["n_tasks"], by_shape[shape]["successes"]) == (tasks, solved)
             assert f"| {obj} | {shape} | {solved} / {tasks} |" in printed
         beside = json.loads((tmp_path / "eval" / obj / EPISODE_SHAPES_FILE).read_text())
-        assert beside == {"seed": 7, "n_tasks": 2, "goal_shapes": None, "shapes": shapes}
-    # read back, not drawn again: planted shapes come back; a record of other tasks is not used
+        assert beside == {"seed": 7, "n_tasks": 2, "goal_shapes": None, "simulation_fingerprint": here,
+                          "shapes": shapes}
+    # read back, not drawn again: planted shapes come back; a record of other tasks, or one drawn
+    # by another simulation build, is not used
     record = tmp_path / "eval" / "rope" / EPISODE_SHAPES_FILE
-    record.write_text(json.dumps({"seed": 7, "n_tasks": 2, "goal_shapes": None, "shapes": ["N", "N"]}))
+    planted = {"seed": 7, "n_tasks": 2, "goal_shapes": None, "simulation_fingerprint": here,
+               "shapes": ["N", "N"]}
+    record.write_text(json.dumps(planted))
     assert cli_main(args) == 0
     rope = json.loads((tmp_path / "summary.json").read_text())["rope"]
     assert rope["success_by_shape"] == {"N": {"n_tasks": 2, "successes": 1, "success_rate": 0.5}}
-    record.write_text(json.dumps({"seed": 8, "n_tasks": 2, "goal_shapes": None, "shapes": ["N", "N"]}))
+    for stale in ({"seed": 8}, {"simulation_fingerprint": "0" * 16}, {"simulation_fingerprint": None}):
+        record.write_text(json.dumps({**planted, **stale}))
+        assert cli_main(args) == 0
+        assert json.loads(record.read_text()) == {**planted, "shapes": rope_shapes}
+        drawn = json.loads((tmp_path / "summary.json").read_text())["rope"]["success_by_shape"]
+        assert drawn == summary["rope"]["success_by_shape"]
+    # episodes run by another build: the shapes are still drawn (by this one), and that is said
+    assert "another simulation build" not in capsys.readouterr().err
+    (tmp_path / "eval" / "rope" / FINGERPRINT_FILE).write_text("0" * 16 + "\n")
+    record.unlink()
     assert cli_main(args) == 0
-    assert json.loads(record.read_text())["seed"] == 7
-    drawn = json.loads((tmp_path / "summary.json").read_text())["rope"]["success_by_shape"]
-    assert drawn == summary["rope"]["success_by_shape"]
+    assert "episodes ran on another simulation build (fingerprint 0000000000000000" in capsys.readouterr().err
+    assert json.loads(record.read_text())["shapes"] == rope_shapes
+
+
+def test_compare_by_shape_pairs_the_runs_within_each_goal_shape(tmp_path, capsys):
+    """--by-shape repeats compare's table per goal shape, each task's shape drawn at its seed."""
+    import gym_deformable  # noqa: F401  (registers the ids)
+    import gymnasium as gym
+
+    from lerobot_graph_transporter.cli import main as cli_main
+
+    env = gym.make("gym_deformable/Rope-v0").unwrapped
+    shapes = []
+    for seed in range(7, 13):
+        env.reset(seed=seed)
+        shapes.append(env.task_plan.shape)
+    env.close()
+    a = [True, False, True, True, False, False]
+    b = [False, False, True, True, True, True]
+    for label, successes in (("a", a), ("b", b)):
+        summary = {"seed": 7, "objects": ["rope"], "rope": {"episode_successes": successes}}
+        (tmp_path / f"{label}.json").write_text(json.dumps(summary))
+    runs = [f"a={tmp_path / 'a.json'}", f"b={tmp_path / 'b.json'}"]
+    assert cli_main(["compare", *runs]) == 0
+    assert "Paired per goal shape" not in capsys.readouterr().out
+    assert cli_main(["compare", *runs, "--by-shape"]) == 0
+    table = capsys.readouterr().out
+    for shape in set(shapes):
+        pick = [i for i, s in enumerate(shapes) if s == shape]
+        only_b = sum(b[i] and not a[i] for i in pick)
+        only_a = sum(a[i] and not b[i] for i in pick)
+        assert f"| rope | {shape} | a (reference) | {sum(a[i] for i in pick)} / {len(pick)} | | | |" in table
+        row = f"| rope | {shape} | b | {sum(b[i] for i in pick)} / {len(pick)} | {only_b} | {only_a} |"
+        assert row in table
+    assert table.count("| rope | ") == 2 + 2 * len(set(shapes))
 
 
 def test_evaluate_goal_shapes_measures_the_imitation_error_on_those_shapes_frames(tmp_path, monkeypatch):

@@ -9,6 +9,7 @@ cached on disk, so an interrupted evaluation resumes where it stopped.
 from __future__ import annotations
 
 import json
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -158,18 +159,26 @@ def episode_shapes(
 
     lerobot-eval resets task ``i`` with seed ``seed + i`` and keeps no shape, so the env is reset
     at those seeds (with ``goal_shapes``, as the run drew them; about 0.3 s a task) and the
-    shapes are kept beside the run, to be read back when seed, count and shapes match."""
+    shapes are kept beside the run, to be read back when seed, count, shapes and the simulation
+    build that drew them match (another build may retry a goal draw and so give another shape)."""
     from tqdm.auto import tqdm
 
     from lerobot_graph_transporter.demonstrations.episodes import goal_shape_at
 
     path = Path(out) / EPISODE_SHAPES_FILE
     asked = None if goal_shapes is None else list(goal_shapes)
-    key = {"seed": seed, "n_tasks": n_tasks, "goal_shapes": asked}
+    here = simulation_fingerprint()
+    key = {"seed": seed, "n_tasks": n_tasks, "goal_shapes": asked, "simulation_fingerprint": here}
     if path.is_file():
         cached = json.loads(path.read_text())
         if {k: cached.get(k) for k in key} == key:
             return cached["shapes"]
+    if (ran := recorded_fingerprint(out)) is not None and ran != here:
+        print(
+            f"warning: {out}'s episodes ran on another simulation build (fingerprint {ran}, this one "
+            f"{here}): their goal shapes are drawn by this one, which agrees unless a goal draw was retried",
+            file=sys.stderr,
+        )
     seeds = range(seed, seed + n_tasks)
     shapes = [
         goal_shape_at(obj, s, goal_shapes)

@@ -264,8 +264,51 @@ def _cmd_compare(args: argparse.Namespace) -> int:
                 f"| {obj} | {label} | {pair['a_successes']} / {pair['n_tasks']} | {pair['only_a']} | "
                 f"{pair['only_b']} | {pair['p_value']:.3f} |"
             )
+    if args.by_shape:
+        lines += ["", *_paired_by_shape(ref_label, ref, others, objects)]
     print("\n".join(lines))
     return 0
+
+
+def _paired_by_shape(
+    ref_label: str, ref: dict, others: list[tuple[str, dict]], objects: list[str]
+) -> list[str]:
+    """compare's table again within each goal shape: which task families a difference comes from.
+
+    The runs met the same tasks (checked before), so each task's shape is drawn once from the env at
+    its seed (``seed + i``, lerobot-eval's seeding; a folder's seed is evaluate's default)."""
+    from gym_deformable.tasks import goal_shapes_for
+    from tqdm.auto import tqdm
+
+    from lerobot_graph_transporter.demonstrations.episodes import goal_shape_at
+    from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED
+    from lerobot_graph_transporter.evaluation.metrics import paired_success
+
+    seed = ref.get("seed", EVAL_SEED)
+    lines = [
+        "Paired per goal shape (each task's shape drawn from the env at its seed)",
+        "",
+        "| object | goal shape | run | success | solved only by it | solved only by the reference | p |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for obj in objects:
+        base = ref[obj]["episode_successes"]
+        asked = ref[obj].get("goal_shapes")
+        shapes = [
+            goal_shape_at(obj, seed + i, None if asked is None else tuple(asked))
+            for i in tqdm(range(len(base)), desc=f"{obj}: goal shapes of the tasks (env resets)", leave=False)
+        ]
+        for shape in (s for s in goal_shapes_for(obj == "ring") if s in shapes):
+            pick = [i for i, s in enumerate(shapes) if s == shape]
+            mine = [base[i] for i in pick]
+            lines.append(f"| {obj} | {shape} | {ref_label} (reference) | {sum(mine)} / {len(mine)} | | | |")
+            for label, other in others:
+                pair = paired_success([other[obj]["episode_successes"][i] for i in pick], mine)
+                lines.append(
+                    f"| {obj} | {shape} | {label} | {pair['a_successes']} / {pair['n_tasks']} | "
+                    f"{pair['only_a']} | {pair['only_b']} | {pair['p_value']:.3f} |"
+                )
+    return lines
 
 
 def _reproduce(args: argparse.Namespace, preset_name: str) -> int:
@@ -549,6 +592,12 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("runs", nargs="+", metavar="LABEL=PATH", help="the first is the reference")
+    p.add_argument(
+        "--by-shape",
+        action="store_true",
+        help="also pair the runs within each goal shape (each task's shape drawn from the env at its "
+        "seed, about 0.3 s a task): which task families a difference comes from",
+    )
     p.set_defaults(handler=_cmd_compare)
 
     p = sub.add_parser(
