@@ -636,6 +636,34 @@ def test_compare_by_shape_pairs_the_runs_within_each_goal_shape(tmp_path, capsys
     assert table.count("| rope | ") == 2 + 2 * len(set(shapes))
 
 
+def test_compare_by_shape_keeps_a_folder_runs_task_shapes_beside_it(tmp_path, capsys, monkeypatch):
+    """For lerobot-eval folders the shapes are drawn once, kept beside the reference's run, and read
+    back by the next comparison (no env reset then)."""
+    from lerobot_graph_transporter.cli import main as cli_main
+    from lerobot_graph_transporter.demonstrations import episodes
+    from lerobot_graph_transporter.evaluation.checkpoint import EPISODE_SHAPES_FILE, EVAL_SEED
+
+    successes = {"a": [True, False, True], "b": [False, False, True]}
+    for label, solved in successes.items():
+        (tmp_path / label / "rope").mkdir(parents=True)
+        metrics = {"successes": solved, "sum_rewards": [-4.0] * len(solved)}
+        info = {"per_task": [{"metrics": metrics}]}
+        (tmp_path / label / "rope" / "eval_info.json").write_text(json.dumps(info))
+    runs = [f"a={tmp_path / 'a'}", f"b={tmp_path / 'b'}", "--by-shape"]
+    assert cli_main(["compare", *runs]) == 0
+    first = capsys.readouterr().out
+    kept = json.loads((tmp_path / "a" / "rope" / EPISODE_SHAPES_FILE).read_text())
+    assert kept["seed"] == EVAL_SEED and len(kept["shapes"]) == 3
+    assert kept["shapes"] == [episodes.goal_shape_at("rope", EVAL_SEED + i) for i in range(3)]
+
+    def no_reset(*args, **kwargs):
+        raise AssertionError("the kept shapes should have been read, not drawn again")
+
+    monkeypatch.setattr(episodes, "goal_shape_at", no_reset)
+    assert cli_main(["compare", *runs]) == 0
+    assert capsys.readouterr().out == first
+
+
 def test_evaluate_goal_shapes_measures_the_imitation_error_on_those_shapes_frames(tmp_path, monkeypatch):
     """With --goal-shapes the summary's errors are the frame-weighted errors of the split's frames
     of those shapes; a cache from before the errors per shape is measured again, not misread."""

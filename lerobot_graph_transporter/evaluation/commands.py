@@ -170,6 +170,7 @@ def load_run(label: str, path: Path) -> dict:
             if (fingerprint := recorded_fingerprint(info.parent)) is not None:
                 runs[obj]["simulation_fingerprint"] = fingerprint
             runs[obj]["goal_shapes"] = recorded_goal_shapes(info.parent)
+            runs[obj]["eval_dir"] = str(info.parent)  # where compare --by-shape keeps the tasks' shapes
         return runs
     if not path.is_file():
         raise ValueError(f"{label}: no such file or folder {path}")
@@ -260,14 +261,18 @@ def _cmd_compare(args: argparse.Namespace) -> int:
                 pair = paired_success(other[obj]["episode_successes"], base)
             except ValueError as err:
                 raise ValueError(f"{label} vs {ref_label} on {obj}: {err}") from err
-            lines.append(
-                f"| {obj} | {label} | {pair['a_successes']} / {pair['n_tasks']} | {pair['only_a']} | "
-                f"{pair['only_b']} | {pair['p_value']:.3f} |"
-            )
+            lines.append(_pair_row([obj, label], pair))
     if args.by_shape:
         lines += ["", *_paired_by_shape(ref_label, ref, others, objects)]
     print("\n".join(lines))
     return 0
+
+
+def _pair_row(cells: list[str], pair: dict) -> str:
+    """One row of compare's tables: the leading ``cells``, then ``paired_success``'s figures."""
+    figures = [f"{pair['a_successes']} / {pair['n_tasks']}", pair["only_a"], pair["only_b"],
+               f"{pair['p_value']:.3f}"]
+    return "| " + " | ".join(str(c) for c in [*cells, *figures]) + " |"
 
 
 def _paired_by_shape(
@@ -276,12 +281,14 @@ def _paired_by_shape(
     """compare's table again within each goal shape: which task families a difference comes from.
 
     The runs met the same tasks (checked before), so each task's shape is drawn once from the env at
-    its seed (``seed + i``, lerobot-eval's seeding; a folder's seed is evaluate's default)."""
+    its seed (``seed + i``, lerobot-eval's seeding; a folder's seed is evaluate's default). When a run
+    is a lerobot-eval folder the shapes are kept beside it (``checkpoint.episode_shapes``) and read
+    back next time; summary.json runs have no folder, so theirs are drawn each time."""
     from gym_deformable.tasks import goal_shapes_for
     from tqdm.auto import tqdm
 
     from lerobot_graph_transporter.demonstrations.episodes import goal_shape_at
-    from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED
+    from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED, episode_shapes
     from lerobot_graph_transporter.evaluation.metrics import paired_success
 
     seed = ref.get("seed", EVAL_SEED)
@@ -293,21 +300,24 @@ def _paired_by_shape(
     ]
     for obj in objects:
         base = ref[obj]["episode_successes"]
-        asked = ref[obj].get("goal_shapes")
-        shapes = [
-            goal_shape_at(obj, seed + i, None if asked is None else tuple(asked))
-            for i in tqdm(range(len(base)), desc=f"{obj}: goal shapes of the tasks (env resets)", leave=False)
-        ]
+        asked = None if ref[obj].get("goal_shapes") is None else tuple(ref[obj]["goal_shapes"])
+        runs = (ref, *(other for _, other in others))
+        folder = next((run[obj]["eval_dir"] for run in runs if "eval_dir" in run[obj]), None)
+        if folder is not None:
+            shapes = episode_shapes(obj, Path(folder), len(base), seed, asked)
+        else:
+            shapes = [
+                goal_shape_at(obj, seed + i, asked)
+                for i in tqdm(range(len(base)), desc=f"{obj}: goal shapes of the tasks (env resets)",
+                              leave=False)
+            ]
         for shape in (s for s in goal_shapes_for(obj == "ring") if s in shapes):
             pick = [i for i, s in enumerate(shapes) if s == shape]
             mine = [base[i] for i in pick]
             lines.append(f"| {obj} | {shape} | {ref_label} (reference) | {sum(mine)} / {len(mine)} | | | |")
             for label, other in others:
                 pair = paired_success([other[obj]["episode_successes"][i] for i in pick], mine)
-                lines.append(
-                    f"| {obj} | {shape} | {label} | {pair['a_successes']} / {pair['n_tasks']} | "
-                    f"{pair['only_a']} | {pair['only_b']} | {pair['p_value']:.3f} |"
-                )
+                lines.append(_pair_row([obj, shape, label], pair))
     return lines
 
 
