@@ -373,3 +373,19 @@ def test_episodes_into_a_closed_pipe_exits_quietly(tiny_dataset):
     err = child.stderr.read().decode()
     assert child.wait(timeout=120) == 141, err
     assert "Traceback" not in err and "BrokenPipeError" not in err
+
+
+def test_oracle_length_at_is_the_oracles_episode_length_on_that_task():
+    """The held-out task's length is the oracle's episode on the very draw (none replaced), and a
+    budget one action short of it reads as not solved."""
+    from lerobot_graph_transporter.demonstrations.episodes import oracle_length_at, run_task
+    from lerobot_graph_transporter.demonstrations.plan import TaskSpec
+
+    lengths = []
+    for seed in (1, 2):
+        episode = run_task(TaskSpec(0, "rope", "train", seed))
+        assert (episode.skipped, episode.dropped) == (0, 0)  # the first draw kept: the same task
+        assert oracle_length_at("rope", seed) == episode.n_actions
+        assert oracle_length_at("rope", seed, max_actions=episode.n_actions - 1) is None
+        lengths.append(episode.n_actions)
+    assert len(set(lengths)) == 2  # two tasks of different lengths: not one constant
