@@ -2,21 +2,15 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
+from conftest import load_script
 from gym_deformable import tasks
-
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "diagnose_chain_place.py"
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("diagnose_chain_place", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("diagnose_chain_place")
 
 
 def test_rules_are_measured_on_the_same_states_and_beads_beat_untrained_keypoints(trained, tmp_path, capsys):

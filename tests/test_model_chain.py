@@ -94,15 +94,10 @@ def test_chain_place_from_rendered_images_finds_the_picked_beads_target():
 
 
 def test_the_chain_controller_solves_a_line_to_v_task_and_the_script_reports_it(tmp_path, capsys):
-    import importlib.util
-    from pathlib import Path
-
+    from conftest import load_script
     from gym_deformable.fingerprint import simulation_fingerprint
 
-    path = Path(__file__).resolve().parents[1] / "scripts" / "benchmark_chain_controller.py"
-    spec = importlib.util.spec_from_file_location("benchmark_chain_controller", path)
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load_script("benchmark_chain_controller")
 
     env = gym.make("gym_deformable/Rope-v0", disable_env_checker=True)
     start = tasks.rope_template("line") + CENTRE

@@ -543,15 +543,11 @@ def test_ready_configs_hold_valid_policy_settings(name):
 
 
 def test_place_kernel_diagnosis_splits_the_place_map_exactly():
-    import importlib.util
-    from pathlib import Path
+    from conftest import load_script
 
     from lerobot_graph_transporter.model.transporter import argmax_rc
 
-    script = Path(__file__).resolve().parent.parent / "scripts" / "diagnose_place_kernel.py"
-    spec = importlib.util.spec_from_file_location("diagnose_place_kernel", script)
-    diagnose = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(diagnose)
+    diagnose = load_script("diagnose_place_kernel")
     torch.manual_seed(0)
     policy = GraphTransporterPolicy(small_config()).eval()
     with torch.no_grad():  # a nonzero, frame-dependent graph offset (the dense layers start at zero)

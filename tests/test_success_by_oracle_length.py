@@ -1,21 +1,15 @@
 """scripts/success_by_oracle_length.py: each held-out task's length is the oracle's on its seed."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
+from conftest import load_script
 
 from lerobot_graph_transporter.demonstrations.episodes import oracle_length_at
 
-SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "success_by_oracle_length.py"
-
 
 def _script():
-    spec = importlib.util.spec_from_file_location("success_by_oracle_length", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("success_by_oracle_length")
 
 
 def test_successes_are_counted_per_oracle_length_and_the_lengths_are_kept(tmp_path, monkeypatch):

@@ -79,7 +79,6 @@ def goal_shape_at(obj: str, seed: int, goal_shapes: tuple[str, ...] | None = Non
     return env.task_plan.shape
 
 
-
 @functools.cache
 def oracle_length_at(obj: str, seed: int, goal_shapes: tuple[str, ...] | None = None,
                      max_actions: int = 20) -> int | None:

@@ -1,0 +1,39 @@
+"""scripts/diagnose_rollouts.py: each action scored against the simulator's bead correspondence."""
+
+
+import numpy as np
+import pytest
+from conftest import load_script
+
+
+def _script():
+    return load_script("diagnose_rollouts")
+
+
+def test_an_action_is_scored_by_the_picked_beads_rank_and_the_place_along_the_goal():
+    script = _script()
+    current = np.array([[0.0, 0.0], [0.01, 0.0], [0.02, 0.0], [0.03, 0.0], [0.04, 0.0]])
+    goal = np.array([[0.0, 0.01], [0.01, 0.01], [0.02, 0.01], [0.03, 0.02], [0.04, 0.03]])  # errors 1,1,1,2,3
+    place = np.array([0.025, 0.015])  # on the goal curve, between goal beads 2 and 3
+    action = np.array([0.03, 0.001, *place])  # picks bead 3
+    after = current.copy()
+    after[3] = place
+    record = script.action_record(current, goal, False, action, after)
+    assert record["picked_rank"] == 2  # one bead (3 cm) is worse
+    assert record["picked_error_cm"] == pytest.approx(2.0)
+    assert record["worst_error_cm"] == pytest.approx(3.0)
+    assert record["place_to_target_cm"] == pytest.approx(100 * np.hypot(0.005, 0.005))
+    assert record["place_off_goal_curve_cm"] == pytest.approx(0.0, abs=1e-9)
+    assert record["bead_error_after_cm"] == pytest.approx(100 * np.hypot(0.005, 0.005))
+    assert record["correspondence_changed"] is False
+    off = script.action_record(current, goal, False, np.array([0.03, 0.0, 0.03, 0.0]), current)
+    assert off["place_off_goal_curve_cm"] == pytest.approx(100 * np.hypot(0.01, 0.01))  # nearest: goal bead 2
+
+
+def test_a_ring_turned_along_itself_changes_the_correspondence():
+    script = _script()
+    square = np.array([[0.0, 0.0], [0.05, 0.0], [0.05, 0.05], [0.0, 0.05]])
+    turned = np.roll(square, 1, axis=0) + 0.001  # each bead now where its neighbour was
+    record = script.action_record(square, square, True, np.array([0.0, 0.0, 0.0, 0.0]), turned)
+    assert record["correspondence_changed"] is True
+    assert record["picked_error_cm"] == pytest.approx(0.0)
