@@ -6,8 +6,8 @@ is. The oracle (the paper's Algorithm 1, which made the demonstrations) is run h
 task's length; each run's successes are then counted per length bin, and the mean length of the
 tasks it solved and failed is printed. If success falls with the length within a goal shape too
 (``--by-shape``), what fails is the sequence (errors compounding over the steps), not one shape's
-geometry. ``--keep FILE`` keeps the lengths (keyed by this install's simulation fingerprint) for
-the next call.
+geometry. ``--keep FILE`` keeps the lengths and shapes (keyed by this install's simulation
+fingerprint) for the next call.
 
 Each run is ``LABEL=PATH`` with the files ``graph-transporter compare`` reads (``evaluate``'s
 summary.json or a lerobot-eval folder, which carries no seed, so ``--seed`` is used); commas pool
@@ -30,7 +30,7 @@ from gym_deformable import MAX_EPISODE_STEPS
 from gym_deformable.fingerprint import simulation_fingerprint
 from gym_deformable.tasks import goal_shapes_for
 
-from lerobot_graph_transporter.demonstrations.episodes import goal_shape_at, oracle_length_at
+from lerobot_graph_transporter.demonstrations.episodes import oracle_episode_at
 from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED
 from lerobot_graph_transporter.evaluation.commands import common_objects, load_group
 
@@ -67,25 +67,30 @@ def _key(task: Task) -> str:
     return f"{obj}:{seed}:{','.join(shapes) if shapes else 'all'}"
 
 
-def oracle_lengths(tasks: list[Task], keep: Path | None) -> dict[str, int | None]:
-    """The oracle's length of each task, read from ``keep`` where it was kept by this build."""
+def oracle_lengths(tasks: list[Task], keep: Path | None) -> tuple[dict[str, int | None], dict[str, str]]:
+    """The oracle's length and the goal shape of each task (one env reset each), read from
+    ``keep`` where this build kept them."""
     from tqdm.auto import tqdm
 
     here = simulation_fingerprint()
-    kept: dict = {}
+    lengths: dict = {}
+    shapes: dict = {}
     if keep is not None and keep.is_file():
         record = json.loads(keep.read_text())
-        kept = record["lengths"] if record.get("simulation_fingerprint") == here else {}
-    todo = [task for task in tasks if _key(task) not in kept]
+        if record.get("simulation_fingerprint") == here:
+            lengths, shapes = record["lengths"], record.get("shapes", {})
+    todo = [task for task in tasks if _key(task) not in lengths or _key(task) not in shapes]
     try:
         for task in tqdm(todo, desc="oracle episodes on the held-out tasks", disable=not todo):
-            obj, seed, shapes = task
-            kept[_key(task)] = oracle_length_at(obj, seed, shapes, MAX_EPISODE_STEPS)
+            obj, seed, goal_shapes = task
+            key = _key(task)
+            lengths[key], shapes[key] = oracle_episode_at(obj, seed, goal_shapes, MAX_EPISODE_STEPS)
     finally:  # an interrupted run keeps what it measured
         if keep is not None and todo:
             keep.parent.mkdir(parents=True, exist_ok=True)
-            keep.write_text(json.dumps({"simulation_fingerprint": here, "lengths": kept}) + "\n")
-    return kept
+            record = {"simulation_fingerprint": here, "lengths": lengths, "shapes": shapes}
+            keep.write_text(json.dumps(record) + "\n")
+    return lengths, shapes
 
 
 def _in_bin(n: int | None, low: int | None, high: int | None) -> bool:
@@ -104,7 +109,7 @@ def length_table(groups: dict[str, list[dict]], bins: list[tuple[int, int]], by_
             if tasks_of(runs, obj, default_seed) != tasks_of(first_runs, obj, default_seed):
                 raise ValueError(f"{label} ran on other {obj} tasks than {first} (seeds, counts or shapes)")
     tasks = {obj: tasks_of(first_runs, obj, default_seed) for obj in objects}
-    lengths = oracle_lengths([t for obj in objects for t in tasks[obj]], keep)
+    lengths, shape_of = oracle_lengths([t for obj in objects for t in tasks[obj]], keep)
     solved = {
         label: {obj: [bool(s) for run in runs for s in run[obj]["episode_successes"]] for obj in objects}
         for label, runs in groups.items()
@@ -119,7 +124,7 @@ def length_table(groups: dict[str, list[dict]], bins: list[tuple[int, int]], by_
     summary = []
     for obj in objects:
         n_of = [lengths[_key(t)] for t in tasks[obj]]
-        shapes = [goal_shape_at(*t) for t in tasks[obj]] if by_shape else [None] * len(n_of)
+        shapes = [shape_of[_key(t)] if by_shape else None for t in tasks[obj]]
         for shape in (s for s in goal_shapes_for(obj == "ring") if s in shapes) if by_shape else [None]:
             for name, low, high in labelled:
                 pick = [i for i, n in enumerate(n_of) if shapes[i] == shape and _in_bin(n, low, high)]

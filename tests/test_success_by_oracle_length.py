@@ -36,7 +36,7 @@ def test_successes_are_counted_per_oracle_length_and_the_lengths_are_kept(tmp_pa
     def no_oracle(*args, **kwargs):
         raise AssertionError("the kept lengths should have been read back")
 
-    monkeypatch.setattr(script, "oracle_length_at", no_oracle)
+    monkeypatch.setattr(script, "oracle_episode_at", no_oracle)
     assert script.length_table(groups, bins, by_shape=False, keep=keep) == table
 
 
