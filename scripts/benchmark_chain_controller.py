@@ -8,6 +8,11 @@ actions) and prints the success rate per object and goal shape, and the mean num
 of the successful episodes. It tells how much of a policy's success with ``--policy.place_source=
 chain`` is the learned pick's.
 
+``--bead-colors hue`` asks what the images lack: the env renders every bead in its own hue (the
+same tasks and physics), and the same rule reads each point's place along the object from its
+colour instead of from a chain (``hue_action``), so beads where strokes touch are told apart.
+``--image-size`` renders the same scene finer.
+
 Example: ``python scripts/benchmark_chain_controller.py --episodes 100 --seed 100000
 --output docs/evaluations/chain_controller_tasks_100000.json`` (``--links on_object`` for chains
 whose links follow the object, as ``--policy.chain_links=on_object``).
@@ -24,27 +29,77 @@ import gymnasium as gym
 import numpy as np
 from gym_deformable import MAX_EPISODE_STEPS, camera
 from gym_deformable.fingerprint import simulation_fingerprint
+from gym_deformable.objects import BEAD_COLORS, ROPE_HUE_SPAN
 from tqdm.auto import tqdm
 
 from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED
 from lerobot_graph_transporter.evaluation.metrics import wilson_interval
-from lerobot_graph_transporter.model.chain import CHAIN_LINKS, chain_action
+from lerobot_graph_transporter.model.chain import CHAIN_LINKS, chain_action, object_points
 
 TASKS = {"rope": "gym_deformable/Rope-v0", "ring": "gym_deformable/RopeRing-v0"}
 
 
+def hue_fractions(image: np.ndarray, points: np.ndarray, closed: bool) -> np.ndarray:
+    """Where along the object (0 to 1) each ``(row, col)`` point of a ``bead_colors="hue"`` image
+    lies, read from its pixel's hue (``objects.bead_hue`` inverted); a rope's reds just below hue 1
+    are its first bead's, wrapped round."""
+    from matplotlib.colors import rgb_to_hsv
+
+    rows, cols = np.clip(np.floor(points).astype(int), 0, np.array(image.shape[:2]) - 1).T
+    hue = rgb_to_hsv(np.clip(image[rows, cols], 0.0, 1.0))[:, 0]
+    if closed:
+        return hue
+    hue = np.where(hue > (1 + ROPE_HUE_SPAN) / 2, hue - 1.0, hue)
+    return np.clip(hue / ROPE_HUE_SPAN, 0.0, 1.0)
+
+
+def hue_action(
+    current: np.ndarray, goal: np.ndarray, closed: bool, count: int
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """``chain_action``'s rule with each point's place along the object read from its colour: of
+    the current image's ``object_points``, pick the one farthest from its target and place it
+    there. A target is the mean of the three goal-image points nearest in place along the object,
+    under the reading of the goal (the rope either way round; the ring also turned along itself by
+    any whole bead) whose targets lie closest to the points: the env's best correspondence, as the
+    chains take it. Pixel (row, col) floats, or None when either image shows fewer than 3 object
+    pixels."""
+    points, goal_points = object_points(current, count), object_points(goal, 2 * count)
+    if len(points) < 3 or len(goal_points) < 3:
+        return None
+    here, there = hue_fractions(current, points, closed), hue_fractions(goal, goal_points, closed)
+    shifts = np.arange(count) / count if closed else np.zeros(1)
+    best, targets = np.inf, points
+    for sign in (1.0, -1.0):
+        for shift in shifts:
+            wanted = (sign * here + shift) % 1.0 if closed else (here if sign > 0 else 1.0 - here)
+            apart = np.abs(there[None] - wanted[:, None])
+            if closed:
+                apart = np.minimum(apart, 1.0 - apart)
+            candidate = goal_points[np.argsort(apart, axis=1, kind="stable")[:, :3]].mean(axis=1)
+            error = float(np.linalg.norm(candidate - points, axis=1).mean())
+            if error < best - 1e-12:
+                best, targets = error, candidate
+    k = int(np.argmax(np.linalg.norm(targets - points, axis=1)))
+    return points[k], targets[k]
+
+
 def episode(env, seed: int, links: str = "straight") -> dict:
-    """One task with the chain controller (its chains joined as ``links`` says); the env's
-    success, actions used and goal shape."""
+    """One task with the chain controller (its chains joined as ``links`` says, read from the
+    env's images at their own size; ``hue_action`` when the env colours its beads by hue); the
+    env's success, actions used and goal shape."""
     obs, info = env.reset(seed=seed)
     unwrapped = env.unwrapped
-    closed, count = unwrapped.is_ring, unwrapped.n_beads
+    closed, count, size = unwrapped.is_ring, unwrapped.n_beads, unwrapped.image_size
     actions = 0
     while not info["is_success"] and actions < MAX_EPISODE_STEPS:
-        act = chain_action(obs["pixels"]["top"] / 255.0, obs["pixels"]["goal"] / 255.0, closed, count, links)
+        current, goal = obs["pixels"]["top"] / 255.0, obs["pixels"]["goal"] / 255.0
+        if unwrapped.bead_colors == "hue":
+            act = hue_action(current, goal, closed, count)
+        else:
+            act = chain_action(current, goal, closed, count, links)
         if act is None:  # nothing to see: count it as a failed episode
             break
-        pick, place = (camera.pixel_to_table(rc) for rc in act)
+        pick, place = (camera.pixel_to_table(rc, size) for rc in act)
         obs, _, _, _, info = env.step(np.concatenate([pick, place]).astype(np.float32))
         actions += 1
     return {
@@ -55,9 +110,21 @@ def episode(env, seed: int, links: str = "straight") -> dict:
     }
 
 
-def summary(results: dict[str, list[dict]], seed: int, links: str = "straight") -> dict:
+def summary(
+    results: dict[str, list[dict]],
+    seed: int,
+    links: str = "straight",
+    image_size: int = camera.IMAGE_SIZE,
+    bead_colors: str = "uniform",
+) -> dict:
     """``graph-transporter evaluate``'s summary.json layout (without the imitation errors)."""
-    out: dict = {"controller": "model.chain.chain_action", "seed": seed, "chain_links": links}
+    out: dict = {
+        "controller": "model.chain.chain_action" if bead_colors == "uniform" else "hue_action",
+        "seed": seed,
+        "chain_links": links,
+        "image_size": image_size,
+        "bead_colors": bead_colors,
+    }
     for obj, episodes in results.items():
         solved = [e for e in episodes if e["success"]]
         out[obj] = {
@@ -94,13 +161,31 @@ def main(argv: list[str] | None = None) -> int:
         help="how each image's points are joined into a chain (as --policy.chain_links): straight, or "
         "on_object (links across the table cost more)",
     )
+    parser.add_argument(
+        "--image-size",
+        type=int,
+        default=camera.IMAGE_SIZE,
+        help=f"side of the env's square images in pixels (default {camera.IMAGE_SIZE}, the policy's): "
+        "how much the chains gain from a finer view of the same scene",
+    )
+    parser.add_argument(
+        "--bead-colors",
+        default="uniform",
+        choices=BEAD_COLORS,
+        help="uniform: the paper's object, one colour (default); hue: every bead its own hue, read "
+        "back by hue_action (--links is then unused)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
+    if args.image_size < 16:
+        parser.error("--image-size must be >= 16")
     results = {}
     for obj in args.objects:
-        env = gym.make(TASKS[obj], disable_env_checker=True)
+        env = gym.make(
+            TASKS[obj], disable_env_checker=True, image_size=args.image_size, bead_colors=args.bead_colors
+        )
         episodes = [
             episode(env, args.seed + i, args.links)
             for i in tqdm(range(args.episodes), desc=f"chain controller, {obj}", disable=args.no_progress)
@@ -118,7 +203,8 @@ def main(argv: list[str] | None = None) -> int:
         print("  " + ", ".join(f"{shape} {wins[shape]}/{n}" for shape, n in sorted(tasks.items())))
     if args.output:
         args.output.parent.mkdir(parents=True, exist_ok=True)
-        args.output.write_text(json.dumps(summary(results, args.seed, args.links), indent=2))
+        payload = summary(results, args.seed, args.links, args.image_size, args.bead_colors)
+        args.output.write_text(json.dumps(payload, indent=2))
         print(f"written to {args.output}")
     return 0
 

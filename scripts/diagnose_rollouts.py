@@ -1,11 +1,11 @@
 """Where do a checkpoint's failed episodes go wrong? Roll it out and track the bead distance.
 
 ``lerobot-eval`` records success and the number of actions, not how close an episode came.
-This rolls a checkpoint out on held-out tasks (seeds from 100,000, one env, batch 1) with
-LeRobot's own observation conversion and the checkpoint's processors (``PolicyActor``), records the env's
-mean-bead distance after every action, and prints, for solved and failed episodes apart: the
-distance at the start, the end and its minimum, the share of actions that made it worse, and
-missed picks. ``--output`` keeps the per-episode traces as JSON.
+This rolls a checkpoint out on held-out tasks (seeds from ``--seed``, 100,000 by default; one env,
+batch 1) with LeRobot's own observation conversion and the checkpoint's processors
+(``PolicyActor``), records the env's mean-bead distance after every action, and prints, for solved
+and failed episodes apart: the distance at the start, the end and its minimum, the share of
+actions that made it worse, and missed picks. ``--output`` keeps the per-episode traces as JSON.
 
 Each action is also scored against the simulator's truth (``action_record``): under the best bead
 correspondence, how the picked bead ranks by its error (1: the bead the oracle would pick), how far
@@ -116,16 +116,22 @@ def summary_row(label: str, episodes: list[dict]) -> str:
     )
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--policy.path", dest="policy_path", required=True, help="checkpoint folder")
     parser.add_argument("--task", required=True, choices=["Rope-v0", "RopeRing-v0"])
-    parser.add_argument("--episodes", type=int, default=40, help="held-out tasks (seeds from 100,000)")
+    parser.add_argument("--episodes", type=int, default=40, help="held-out tasks (seeds from --seed on)")
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=EVAL_SEED,
+        help=f"seed of the first task (default {EVAL_SEED}, evaluate's held-out tasks; 300000: tuning tasks)",
+    )
     parser.add_argument("--output", type=Path, default=None, help="write the per-episode traces here")
     add_inference_arguments(parser)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
 
@@ -135,7 +141,7 @@ def main() -> None:
     actor = PolicyActor(args.policy_path, InferenceOverrides.from_args(args))
     env = gym.make(f"gym_deformable/{args.task}")
     episodes = [
-        rollout(actor, env, EVAL_SEED + k)
+        rollout(actor, env, args.seed + k)
         for k in tqdm(range(args.episodes), desc=args.task)
     ]
     env.close()

@@ -1,6 +1,8 @@
 """scripts/diagnose_rollouts.py: each action scored against the simulator's bead correspondence."""
 
 
+import json
+
 import numpy as np
 import pytest
 from conftest import load_script
@@ -37,3 +39,21 @@ def test_a_ring_turned_along_itself_changes_the_correspondence():
     record = script.action_record(square, square, True, np.array([0.0, 0.0, 0.0, 0.0]), turned)
     assert record["correspondence_changed"] is True
     assert record["picked_error_cm"] == pytest.approx(0.0)
+
+
+def test_the_script_rolls_a_checkpoint_out_from_the_seed_given(trained, tmp_path, capsys):
+    """One episode of the tiny checkpoint from seed 5: its trace is that task's, scored action by action."""
+    import gymnasium as gym
+
+    script = _script()
+    ckpt = trained / "checkpoints" / "last" / "pretrained_model"
+    out = tmp_path / "traces.json"
+    script.main(["--policy.path", str(ckpt), "--task", "Rope-v0", "--episodes", "1", "--seed", "5",
+                 "--output", str(out)])
+    (episode,) = json.loads(out.read_text())
+    env = gym.make("gym_deformable/Rope-v0", disable_env_checker=True)
+    _, info = env.reset(seed=5)
+    env.close()
+    assert episode["seed"] == 5 and episode["distances"][0] == info["distance"]
+    assert len(episode["actions"]) == len(episode["distances"]) - 1 >= 1
+    assert "Rope-v0: " in capsys.readouterr().out

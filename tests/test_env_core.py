@@ -78,6 +78,37 @@ def test_goal_shapes_draw_only_those_goals_and_all_of_them_are_the_default() -> 
             DeformableEnv(obj, obs_type="state", goal_shapes=bad)
 
 
+def test_hue_beads_look_apart_and_move_as_the_papers_do() -> None:
+    """``bead_colors="hue"``: each bead's pixel shows its own hue (``objects.bead_hue``), while the
+    tasks and the physics are the plain env's to the last bit: same goal, same beads after a step."""
+    from gym_deformable.camera import table_to_pixel
+    from gym_deformable.objects import bead_hue
+    from matplotlib.colors import rgb_to_hsv
+
+    plain, marked = DeformableEnv("rope"), DeformableEnv("rope", bead_colors="hue")
+    obs_plain, _ = plain.reset(seed=4)
+    obs, _ = marked.reset(seed=4)
+    np.testing.assert_array_equal(marked.goal_xy, plain.goal_xy)
+    np.testing.assert_array_equal(marked.chain.xy(), plain.chain.xy())
+    assert not np.array_equal(obs["pixels"]["top"], obs_plain["pixels"]["top"])
+    bead = marked.chain.xy()[3]
+    action = np.concatenate([bead, bead + [0.05, 0.02]]).astype(np.float32)
+    plain.step(action)
+    marked.step(action)
+    np.testing.assert_array_equal(marked.chain.xy(), plain.chain.xy())
+    # laid out straight, every bead's centre pixel is its own
+    line = {"initial_xy": rope_template("line") + WORKSPACE_BOUNDS.mean(axis=1)}
+    (obs, _), (obs_plain, _) = marked.reset(seed=0, options=line), plain.reset(seed=0, options=line)
+    rc = np.floor([table_to_pixel(b) for b in marked.chain.xy()]).astype(int)
+    hsv = rgb_to_hsv(obs["pixels"]["top"][rc[:, 0], rc[:, 1]] / 255.0)
+    assert np.all(hsv[:, 1] > 0.5) and np.abs(hsv[:, 0] - bead_hue(np.arange(24), 24, False)).max() < 0.05
+    assert np.ptp(rgb_to_hsv(obs_plain["pixels"]["top"][rc[:, 0], rc[:, 1]] / 255.0)[:, 0]) < 0.05
+    plain.close()
+    marked.close()
+    with pytest.raises(ValueError, match="bead_colors must be one of"):
+        DeformableEnv("rope", bead_colors="striped")
+
+
 def test_check_env(rope_env: DeformableEnv) -> None:
     check_env(rope_env)
 

@@ -3,6 +3,8 @@ from the current to the goal configuration by arc length."""
 
 from __future__ import annotations
 
+import json
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -246,3 +248,80 @@ def test_dilated_grows_a_mask_by_its_eight_neighbours_and_keeps_the_shape():
     expected[1:4, 2:5] = True  # the inner pixel's 3x3 block
     expected[0:2, 0:2] = True  # the corner's block, clipped at the border
     assert np.array_equal(grown, expected)
+
+
+def test_the_chain_controller_script_acts_in_table_units_at_any_image_size():
+    """``--image-size``: the chains are read at the env's own size and the actions converted with it,
+    so at 256 px as at 128 every pick lands on the rope and every place on the goal's beads (with the
+    128 px conversion a 256 px action would land twice as far from the table's corner)."""
+    from conftest import load_script
+
+    script = load_script("benchmark_chain_controller")
+    for size in (128, 256):
+        env = gym.make("gym_deformable/Rope-v0", disable_env_checker=True, image_size=size)
+        sim, step, gaps = env.unwrapped, env.step, []
+
+        def recording(action, step=step, sim=sim, gaps=gaps):
+            action = np.asarray(action, dtype=np.float64)
+            on_rope = np.linalg.norm(sim.chain.xy() - action[:2], axis=1).min()
+            on_goal = np.linalg.norm(sim.goal_xy - action[2:], axis=1).min()
+            gaps.append((on_rope, on_goal))
+            return step(action)
+
+        env.step = recording
+        result = script.episode(env, seed=11, links="on_object")
+        env.close()
+        assert result["actions"] == len(gaps) > 0
+        assert np.max(gaps) < 1.5 * tasks.BEAD_SPACING, (size, gaps)
+    with pytest.raises(SystemExit):
+        script.main(["--image-size", "8"])
+
+
+def test_the_controller_reads_marked_beads_by_hue_and_solves_a_task_with_them(tmp_path):
+    """``--bead-colors hue``: each point's place along the object comes from its colour, both ends
+    of the rope's hue range included (a red just below hue 1 is the first bead's), the goal is read
+    under the env's best correspondence (a ring turned along itself is where it belongs), and the
+    rule solves a line-to-N task from the images alone."""
+    import colorsys
+
+    from conftest import load_script
+    from gym_deformable.objects import ROPE_HUE_SPAN
+
+    script = load_script("benchmark_chain_controller")
+    image = np.full((4, 4, 3), 0.8)
+    for col, hue in enumerate((0.0, 0.4, ROPE_HUE_SPAN, 0.98)):
+        image[0, col] = colorsys.hsv_to_rgb(hue, 0.9, 0.9)
+    points = np.array([[0.5, 0.5], [0.5, 1.5], [0.5, 2.5], [0.5, 3.5]])
+    assert np.allclose(script.hue_fractions(image, points, closed=False), [0.0, 0.5, 1.0, 0.0], atol=1e-6)
+    assert np.allclose(script.hue_fractions(image, points, closed=True), [0.0, 0.4, ROPE_HUE_SPAN, 0.98])
+
+    env = gym.make("gym_deformable/Rope-v0", disable_env_checker=True, bead_colors="hue")
+    start = tasks.rope_template("line") + CENTRE
+    goal = tasks.rotate(tasks.rope_template("N"), 0.5) + CENTRE + [0.03, -0.02]
+    obs, info = env.reset(seed=0, options={"initial_xy": start, "goal_xy": goal})
+    for _ in range(15):
+        current, goal_image = obs["pixels"]["top"] / 255.0, obs["pixels"]["goal"] / 255.0
+        pick, place = script.hue_action(current, goal_image, False, 24)
+        action = np.concatenate([camera.pixel_to_table(pick), camera.pixel_to_table(place)])
+        obs, _, solved, _, info = env.step(action.astype(np.float32))
+        if solved:
+            break
+    env.close()
+    assert info["is_success"], info["distance"]
+
+    # a ring lying on its goal turned by five beads is solved (the env's best correspondence), and the
+    # reading that turns the goal with it sends no point anywhere: five beads' hue apart is ~7 cm
+    env = gym.make("gym_deformable/RopeRing-v0", disable_env_checker=True, bead_colors="hue")
+    circle = tasks.ring_template("circle") + CENTRE
+    obs, info = env.reset(seed=0, options={"initial_xy": circle, "goal_xy": np.roll(circle, 5, axis=0)})
+    env.close()
+    assert info["is_success"]
+    pick, place = script.hue_action(obs["pixels"]["top"] / 255.0, obs["pixels"]["goal"] / 255.0, True, 32)
+    assert np.linalg.norm(place - pick) * camera.METERS_PER_PIXEL < tasks.BEAD_SPACING
+
+    out = tmp_path / "hue.json"
+    args = ["--episodes", "1", "--objects", "ring", "--bead-colors", "hue", "--output", str(out)]
+    assert script.main([*args, "--no-progress"]) == 0
+    payload = json.loads(out.read_text())
+    assert payload["bead_colors"] == "hue" and payload["controller"] == "hue_action"
+    assert payload["ring"]["n_tasks"] == 1

@@ -19,6 +19,9 @@ Actions are ``[pick_x, pick_y, place_x, place_y]`` in table metres. A NaN/inf ac
 ``goal_shapes`` (a make kwarg, e.g. ``gym.make("gym_deformable/Rope-v0", goal_shapes=["N"])``)
 draws the goals from a subset of the object's shapes (``tasks.ROPE_SHAPES`` / ``RING_SHAPES``);
 left out, the paper's mix, and the same tasks per seed as before the kwarg existed.
+``bead_colors="hue"`` (a make kwarg; ``objects.BEAD_COLORS``) renders every bead in its own hue
+instead of the paper's one colour: the same tasks and physics, an object whose beads the images
+tell apart (what a marked rope would give; docs/benchmarks.md section 3).
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ from gym_deformable.camera import (
     heights_above_table,
     render_top_down,
 )
-from gym_deformable.objects import PHYSICS, BeadChain
+from gym_deformable.objects import BEAD_COLORS, PHYSICS, BeadChain
 from gym_deformable.robot import (
     CRUMPLE_SETTLE_STEPS,
     FreeSuction,
@@ -92,6 +95,7 @@ class DeformableEnv(gym.Env):
         image_size: int = IMAGE_SIZE,
         obs_type: str = "pixels_state",
         goal_shapes: Sequence[str] | None = None,
+        bead_colors: str = "uniform",
     ) -> None:
         if object not in OBJECTS:
             raise ValueError(f"object must be one of {sorted(OBJECTS)}, got {object!r}")
@@ -101,6 +105,9 @@ class DeformableEnv(gym.Env):
             raise ValueError(f"obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
         if not isinstance(image_size, (int, np.integer)) or image_size < 16:
             raise ValueError(f"image_size must be an int >= 16, got {image_size!r}")
+        if bead_colors not in BEAD_COLORS:
+            raise ValueError(f"bead_colors must be one of {BEAD_COLORS}, got {bead_colors!r}")
+        self.bead_colors = bead_colors
         self.object = object
         self.render_mode = render_mode
         self.image_size = int(image_size)
@@ -160,7 +167,7 @@ class DeformableEnv(gym.Env):
                          physicsClientId=c)
         self.robot = SuctionArm(c)
         self.free_suction = FreeSuction(c)
-        self.chain = BeadChain(c, self.n_beads, self.is_ring, physics)
+        self.chain = BeadChain(c, self.n_beads, self.is_ring, physics, colors=self.bead_colors)
 
     def close(self) -> None:
         if getattr(self, "client", None) is not None:

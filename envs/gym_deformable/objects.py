@@ -9,11 +9,12 @@ closed by one more constraint from the last bead to the first.
 Collision boxes are small (a 10 mm square footprint; 10 mm tall for the ring, 4 mm for the rope,
 ``ChainPhysics.bead_half_height``) for stable stacking; the visual spheres are larger (7.5 mm
 radius = 4 px at 3.75 mm/px) and plainly coloured so the chain is clearly visible in the 128 px
-image and rendering stays cheap and deterministic.
+image and rendering stays cheap and deterministic; ``bead_colors="hue"`` gives each bead its own.
 """
 
 from __future__ import annotations
 
+import colorsys
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +34,26 @@ SOLVER_ITERATIONS: int = 30
 """The world's constraint-solver iterations for both shipped objects (``ChainPhysics``)."""
 ROPE_COLOR: tuple[float, float, float, float] = (0.85, 0.25, 0.10, 1.0)
 RING_COLOR: tuple[float, float, float, float] = (0.10, 0.35, 0.85, 1.0)
+BEAD_COLORS: tuple[str, ...] = ("uniform", "hue")
+"""How the beads look: ``"uniform"`` (the paper's object, one colour along its whole length), or
+``"hue"`` (bead i has its own hue, ``bead_hue``), a marked object whose beads an image tells
+apart (docs/benchmarks.md section 3, "Beads an image can tell apart")."""
+ROPE_HUE_SPAN: float = 0.8
+"""A rope's hues run from 0 (red) to this at its far end, short of the full circle so that its two
+ends differ; a ring's go once round."""
+
+
+def bead_hue(index: int | np.ndarray, n: int, is_ring: bool) -> float | np.ndarray:
+    """Hue in [0, 1) of bead ``index`` of ``n`` under ``bead_colors="hue"``."""
+    return index / n if is_ring else ROPE_HUE_SPAN * index / (n - 1)
+
+
+def bead_rgba(index: int, n: int, is_ring: bool, colors: str) -> tuple[float, float, float, float]:
+    if colors not in BEAD_COLORS:
+        raise ValueError(f"bead_colors must be one of {BEAD_COLORS}, got {colors!r}")
+    if colors == "uniform":
+        return RING_COLOR if is_ring else ROPE_COLOR
+    return (*colorsys.hsv_to_rgb(float(bead_hue(index, n, is_ring)), 0.9, 0.9), 1.0)
 
 
 @dataclass(frozen=True)
@@ -120,7 +141,7 @@ class BeadChain:
 
     def __init__(
         self, client: int, n: int, is_ring: bool, physics: ChainPhysics,
-        spacing: float = BEAD_SPACING,
+        spacing: float = BEAD_SPACING, colors: str = "uniform",
     ) -> None:
         self.client = client
         self.physics = physics
@@ -134,7 +155,7 @@ class BeadChain:
         vis = p.createVisualShape(
             p.GEOM_SPHERE,
             radius=BEAD_VISUAL_RADIUS,
-            rgbaColor=RING_COLOR if is_ring else ROPE_COLOR,
+            rgbaColor=bead_rgba(0, n, is_ring, colors),
             physicsClientId=client,
         )
         self.ids: list[int] = []
@@ -154,6 +175,9 @@ class BeadChain:
                 angularDamping=ANGULAR_DAMPING,
                 physicsClientId=client,
             )
+            if colors != "uniform":  # one visual shape, recoloured per body: physics untouched
+                rgba = bead_rgba(i, n, is_ring, colors)
+                p.changeVisualShape(bid, -1, rgbaColor=rgba, physicsClientId=client)
             self.ids.append(bid)
         self.edges: list[tuple[int, int]] = [(i, i + 1) for i in range(n - 1)]
         if is_ring:
