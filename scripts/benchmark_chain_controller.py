@@ -29,7 +29,7 @@ import gymnasium as gym
 import numpy as np
 from gym_deformable import MAX_EPISODE_STEPS, camera
 from gym_deformable.fingerprint import simulation_fingerprint
-from gym_deformable.objects import BEAD_COLORS, ROPE_HUE_SPAN
+from gym_deformable.objects import BEAD_COLORS, hue_fraction
 from tqdm.auto import tqdm
 
 from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED
@@ -41,16 +41,11 @@ TASKS = {"rope": "gym_deformable/Rope-v0", "ring": "gym_deformable/RopeRing-v0"}
 
 def hue_fractions(image: np.ndarray, points: np.ndarray, closed: bool) -> np.ndarray:
     """Where along the object (0 to 1) each ``(row, col)`` point of a ``bead_colors="hue"`` image
-    lies, read from its pixel's hue (``objects.bead_hue`` inverted); a rope's reds just below hue 1
-    are its first bead's, wrapped round."""
+    lies: its pixel's hue through ``objects.hue_fraction``."""
     from matplotlib.colors import rgb_to_hsv
 
     rows, cols = np.clip(np.floor(points).astype(int), 0, np.array(image.shape[:2]) - 1).T
-    hue = rgb_to_hsv(np.clip(image[rows, cols], 0.0, 1.0))[:, 0]
-    if closed:
-        return hue
-    hue = np.where(hue > (1 + ROPE_HUE_SPAN) / 2, hue - 1.0, hue)
-    return np.clip(hue / ROPE_HUE_SPAN, 0.0, 1.0)
+    return hue_fraction(rgb_to_hsv(np.clip(image[rows, cols], 0.0, 1.0))[:, 0], closed)
 
 
 def hue_action(

@@ -48,6 +48,16 @@ def bead_hue(index: int | np.ndarray, n: int, is_ring: bool) -> float | np.ndarr
     return index / n if is_ring else ROPE_HUE_SPAN * index / (n - 1)
 
 
+def hue_fraction(hue: np.ndarray, is_ring: bool) -> np.ndarray:
+    """``bead_hue`` inverted: where along the object (0 to 1; a ring's 1 is its 0) a hue in [0, 1)
+    lies. A rope's reds just below hue 1 are its first bead's, wrapped round."""
+    hue = np.asarray(hue, dtype=np.float64)
+    if is_ring:
+        return hue % 1.0
+    hue = np.where(hue > (1 + ROPE_HUE_SPAN) / 2, hue - 1.0, hue)
+    return np.clip(hue / ROPE_HUE_SPAN, 0.0, 1.0)
+
+
 def bead_rgba(index: int, n: int, is_ring: bool, colors: str) -> tuple[float, float, float, float]:
     if colors not in BEAD_COLORS:
         raise ValueError(f"bead_colors must be one of {BEAD_COLORS}, got {colors!r}")
