@@ -39,6 +39,14 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
         "ring: circle square moved random), e.g. `--objects rope --goal-shapes N` for extra data on one "
         "kind of goal, to `merge` with a full dataset (default: the paper's mix)",
     )
+    p.add_argument(
+        "--bead-colors",
+        choices=["uniform", "hue"],
+        default="uniform",
+        help="uniform: the paper's one-colour object; hue: every bead in its own hue, the same tasks, "
+        "physics and oracle actions, so the images say which bead lies where (docs/design.md "
+        "\"Beads told apart by colour\"; evaluate such a model with --env.bead_colors=hue)",
+    )
     p.add_argument("--seed", type=int, default=0, help="base seed: same seed, same dataset")
     p.add_argument("--val-fraction", type=float, default=0.1, help="share of tasks held out for val")
     p.add_argument("--test-fraction", type=float, default=0.1, help="share held out for test")
@@ -84,6 +92,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         behaviour_policy=None if args.policy_path is None else str(args.policy_path),
         oracle_share=args.oracle_share,
         goal_shapes=None if args.goal_shapes is None else tuple(args.goal_shapes),
+        bead_colors=args.bead_colors,
         **InferenceOverrides.from_args(args).given(),
     )
     _check_repo_id(args.repo_id)

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 
 import gymnasium as gym
 from gym_deformable.camera import IMAGE_SIZE
+from gym_deformable.objects import BEAD_COLORS
 from gym_deformable.state import ENV_STATE_DIM
 from gym_deformable.tasks import goal_shapes_for
 from lerobot.configs.types import FeatureType, PolicyFeature
@@ -26,13 +27,16 @@ class DeformableEnvConfig(EnvConfig):
     ``episode_length`` is the paper's budget of 20 pick-and-place actions. ``goal_shapes``
     (``--env.goal_shapes='[N]'``) draws the goals from those of the object's shapes only (rope:
     line, L, V, N, random; ring: circle, square, moved, random), to measure one kind of goal on
-    its own; left out, the paper's mix and the usual held-out tasks.
+    its own; left out, the paper's mix and the usual held-out tasks. ``bead_colors``
+    (``--env.bead_colors=hue``) renders every bead in its own hue, the same tasks and physics as the
+    paper's one-colour object (``uniform``), for a model trained on ``generate --bead-colors hue``.
     """
 
     task: str | None = "Rope-v0"
     fps: int = 2
     episode_length: int = 20
     goal_shapes: list[str] | None = None
+    bead_colors: str = "uniform"
     render_mode: str = "rgb_array"
     features: dict[str, PolicyFeature] = field(
         default_factory=lambda: {
@@ -59,6 +63,8 @@ class DeformableEnvConfig(EnvConfig):
                 raise ValueError(f"--env.episode_length must be >= 1, got {self.episode_length}")
             if self.goal_shapes is not None:
                 goal_shapes_for(self.task == "RopeRing-v0", self.goal_shapes)
+            if self.bead_colors not in BEAD_COLORS:
+                raise ValueError(f"--env.bead_colors must be one of {BEAD_COLORS}, got {self.bead_colors!r}")
 
     @property
     def package_name(self) -> str:
@@ -69,6 +75,8 @@ class DeformableEnvConfig(EnvConfig):
         kwargs: dict = {"render_mode": self.render_mode, "max_episode_steps": self.episode_length}
         if self.goal_shapes is not None:
             kwargs["goal_shapes"] = list(self.goal_shapes)
+        if self.bead_colors != "uniform":
+            kwargs["bead_colors"] = self.bead_colors
         return kwargs
 
     def create_envs(

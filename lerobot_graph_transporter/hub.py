@@ -194,6 +194,8 @@ def dataset_card_kwargs(root: Path) -> dict:
         made_with += f" --objects {' '.join(plan['objects'])}"
     if plan.get("goal_shapes"):
         made_with += f" --goal-shapes {' '.join(plan['goal_shapes'])}"
+    if plan.get("bead_colors", "uniform") != "uniform":
+        made_with += f" --bead-colors {plan['bead_colors']} (beads in their own hues)"
     if plan.get("behaviour_policy"):
         made_with += f" --policy.path {plan['behaviour_policy']} (DAgger rollouts labelled by the oracle)"
     if sidecar.get("sources"):

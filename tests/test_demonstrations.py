@@ -389,3 +389,48 @@ def test_oracle_length_at_is_the_oracles_episode_length_on_that_task():
         assert oracle_length_at("rope", seed, max_actions=episode.n_actions - 1) is None
         lengths.append(episode.n_actions)
     assert len(set(lengths)) == 2  # two tasks of different lengths: not one constant
+
+
+def test_hue_beads_make_the_same_episodes_in_other_colours(tmp_path, tiny_dataset):
+    """`generate --bead-colors hue`: the tiny dataset's tasks, actions and states bit for bit (the
+    same physics and oracle), only the images differ, and in many hues rather than one; the
+    plan says so, `evaluate` reads it back, and `merge` refuses to mix the two kinds."""
+    import colorsys
+
+    from lerobot_graph_transporter.demonstrations.generate import dataset_bead_colors, merge
+
+    root = tmp_path / "hue"
+    args = ["generate", "--root", str(root), "--repo-id", TINY_REPO_ID, "--tasks-per-object", "3",
+            "--seed", "123", "--bead-colors", "hue", "--workers", "2", "--no-progress"]
+    assert cli_main(args) == 0
+    sidecar = load_sidecar(root)
+    assert sidecar["plan"]["bead_colors"] == "hue" and "bead_colors" not in load_sidecar(tiny_dataset)["plan"]
+    assert dataset_bead_colors(root) == "hue" and dataset_bead_colors(tiny_dataset) == "uniform"
+    usual = load_sidecar(tiny_dataset)["episodes"]
+    hue, plain = _load(root), _load(tiny_dataset)
+
+    def hues(image) -> int:
+        pixels = image.permute(1, 2, 0).reshape(-1, 3).numpy()
+        bead = pixels[pixels.max(1) - pixels.min(1) > 0.3]
+        return len({round(colorsys.rgb_to_hsv(*p)[0] * 8) % 8 for p in bead})
+
+    def tasks(episodes) -> list[tuple[str, int]]:
+        return [(e["object"], e["seed"]) for e in episodes]
+
+    assert tasks(sidecar["episodes"]) == tasks(usual)
+    for episode, theirs in zip(sidecar["episodes"], usual, strict=True):
+        assert episode["n_actions"] == theirs["n_actions"]
+        mine = int(hue.meta.episodes[episode["episode_index"]]["dataset_from_index"])
+        other = int(plain.meta.episodes[theirs["episode_index"]]["dataset_from_index"])
+        for k in range(episode["n_actions"]):
+            a, b = hue[mine + k], plain[other + k]
+            assert torch.equal(a["action"], b["action"])
+            assert torch.equal(a["observation.environment_state"], b["observation.environment_state"])
+            assert not torch.equal(a["observation.images.top"], b["observation.images.top"])
+            assert hues(a["observation.images.top"]) >= 5 and hues(b["observation.images.top"]) <= 2
+    from lerobot_graph_transporter.hub import dataset_card_kwargs
+
+    assert "--bead-colors hue" in json.dumps(dataset_card_kwargs(root))
+    assert "--bead-colors" not in json.dumps(dataset_card_kwargs(tiny_dataset))
+    with pytest.raises(ValueError, match="render their beads differently"):
+        merge([tiny_dataset, root], tmp_path / "mixed", "test/mixed")

@@ -415,6 +415,18 @@ def _fake_eval_info(cmd: list[str]) -> Path:
     return out
 
 
+def _faked_eval_commands(monkeypatch) -> list[list[str]]:
+    """Every lerobot-eval command evaluate runs from now on, each answered by ``_fake_eval_info``."""
+    commands: list[list[str]] = []
+
+    def fake_run_logged(cmd, log_path, echo, threads=None, label="", progress=None):
+        commands.append(cmd)
+        _fake_eval_info(cmd)
+
+    monkeypatch.setattr(lerobot_runs, "_run_logged", fake_run_logged)
+    return commands
+
+
 def test_evaluate_caps_the_threads_of_both_measurements(tmp_path, monkeypatch, capsys):
     """--threads reaches the in-process imitation error (torch's pool, restored after) and each
     lerobot-eval run; a bad value is refused before anything runs; --jobs shares the cores."""
@@ -509,13 +521,7 @@ def test_evaluate_goal_shapes_draws_other_tasks_into_their_own_folders(tmp_path,
     usual tasks' (folders, summary, a record beside them) and compare refuses to pair the two."""
     from lerobot_graph_transporter.cli import main as cli_main
 
-    commands = []
-
-    def fake_run_logged(cmd, log_path, echo, threads=None, label="", progress=None):
-        commands.append(cmd)
-        _fake_eval_info(cmd)
-
-    monkeypatch.setattr(lerobot_runs, "_run_logged", fake_run_logged)
+    commands = _faked_eval_commands(monkeypatch)
     ckpt = _checkpoint_files(tmp_path / "ckpt")
     args = ["evaluate", f"--policy.path={ckpt}", f"--output-dir={tmp_path}", "--eval-episodes=2",
             "--no-imitation"]
@@ -541,6 +547,62 @@ def test_evaluate_goal_shapes_draws_other_tasks_into_their_own_folders(tmp_path,
     n_runs = len(commands)
     assert cli_main([*args, "--goal-shapes", "N"]) == 2
     assert "none of the ring's shapes" in capsys.readouterr().err and len(commands) == n_runs
+
+
+def test_env_bead_colors_flag_renders_the_envs_lerobot_eval_makes_in_hues():
+    """--env.bead_colors=hue as lerobot-eval's parser reads it reaches the env; left out, the gym
+    kwargs are as before; a typo is refused with the reason."""
+    import draccus
+
+    from lerobot_graph_transporter.env_config import DeformableEnvConfig
+
+    assert "bead_colors" not in DeformableEnvConfig().gym_kwargs
+    config = draccus.parse(DeformableEnvConfig, args=["--task=Rope-v0", "--bead_colors=hue"])
+    vec = config.create_envs(1)["deformable"][0]
+    vec.reset(seed=[3])
+    assert vec.envs[0].unwrapped.bead_colors == "hue"
+    vec.close()
+    with pytest.raises(ValueError, match="--env.bead_colors must be one of"):
+        DeformableEnvConfig(bead_colors="rainbow")
+
+
+def test_evaluate_bead_colors_follow_the_dataset_into_their_own_folders(tmp_path, monkeypatch, capsys):
+    """evaluate renders the held-out tasks as --dataset.root's images (or --bead-colors says), keeps
+    those episodes apart from the one-colour ones, never reuses a folder of the other kind, and
+    refuses a rendering the dataset's images do not have."""
+    from lerobot_graph_transporter.cli import main as cli_main
+    from lerobot_graph_transporter.demonstrations.generate import SIDECAR
+
+    commands = _faked_eval_commands(monkeypatch)
+    ckpt = _checkpoint_files(tmp_path / "ckpt")
+    args = ["evaluate", f"--policy.path={ckpt}", f"--output-dir={tmp_path}", "--eval-episodes=2",
+            "--no-imitation", "--objects", "rope"]
+    assert cli_main(args) == 0
+    assert not any(a.startswith("--env.bead_colors") for a in commands[-1])
+    assert cli_main([*args, "--bead-colors", "hue"]) == 0
+    assert "--env.bead_colors=hue" in commands[-1]
+    summary = json.loads((tmp_path / "summary_hue_beads.json").read_text())
+    assert summary["bead_colors"] == "hue" and summary["rope"]["bead_colors"] == "hue"
+    beside = tmp_path / "eval_hue_beads" / "rope" / "bead_colors.txt"
+    assert beside.read_text().strip() == "hue"
+    assert json.loads((tmp_path / "summary.json").read_text())["rope"]["bead_colors"] == "uniform"
+    # a hue dataset's model is evaluated on hue beads without the flag (its imitation cache is read)
+    data = tmp_path / "hue_data"
+    (data / SIDECAR).parent.mkdir(parents=True)
+    (data / SIDECAR).write_text(json.dumps({"plan": {"bead_colors": "hue"}, "episodes": []}))
+    (tmp_path / "imitation_test.json").write_text(json.dumps({"rope": {"e_pick": 0.1, "e_place": 0.2}}))
+    n_runs = len(commands)
+    with_data = [*args[:-3], f"--dataset.root={data}", "--objects", "rope"]
+    assert cli_main(with_data) == 0
+    assert len(commands) == n_runs  # the hue folder's episodes, reused
+    assert json.loads((tmp_path / "summary_hue_beads.json").read_text())["rope"]["e_pick"] == 0.1
+    capsys.readouterr()
+    assert cli_main([*with_data, "--bead-colors", "uniform"]) == 2
+    assert "images have bead_colors=hue" in capsys.readouterr().err and len(commands) == n_runs
+    # a folder of the other rendering is never reused as this one
+    beside.unlink()
+    assert cli_main([*args, "--bead-colors", "hue"]) == 2
+    assert "holds episodes with bead_colors=uniform, not hue" in capsys.readouterr().err
 
 
 def test_evaluate_reports_the_success_per_goal_shape_of_each_task(tmp_path, monkeypatch, capsys):

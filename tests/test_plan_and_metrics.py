@@ -98,6 +98,20 @@ def test_goal_shapes_go_to_the_objects_that_have_them():
             GenerationPlan(**kwargs)
 
 
+def test_bead_colors_reach_every_task_and_only_a_marked_plan_records_them():
+    """A default plan's JSON stays as before marked beads existed (older staging folders resume),
+    a hue plan round-trips and is another plan on the same seeds, and a typo is refused."""
+    hue = GenerationPlan(tasks_per_object=3, bead_colors="hue")
+    assert {t.bead_colors for t in hue.tasks()} == {"hue"}
+    assert {t.bead_colors for t in GenerationPlan(tasks_per_object=3).tasks()} == {"uniform"}
+    assert "bead_colors" not in GenerationPlan().to_json() and hue.to_json()["bead_colors"] == "hue"
+    assert GenerationPlan.from_json(json.loads(json.dumps(hue.to_json()))) == hue
+    assert hue != GenerationPlan(tasks_per_object=3)
+    assert [t.seed for t in hue.tasks()] == [t.seed for t in GenerationPlan(tasks_per_object=3).tasks()]
+    with pytest.raises(ValueError, match="--bead-colors must be one of"):
+        GenerationPlan(bead_colors="rainbow")
+
+
 def test_parse_range():
     assert parse_range(None, 10) == range(10)
     assert parse_range("2:5", 10) == range(2, 5)

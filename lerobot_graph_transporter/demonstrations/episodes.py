@@ -53,18 +53,18 @@ class EpisodeResult:
         }
 
 
-_ENV_CACHE: dict[tuple[str, tuple[str, ...] | None], object] = {}
+_ENV_CACHE: dict[tuple[str, tuple[str, ...] | None, str], object] = {}
 
 
-def _env_for(obj: str, goal_shapes: tuple[str, ...] | None = None):
+def _env_for(obj: str, goal_shapes: tuple[str, ...] | None = None, bead_colors: str = "uniform"):
     """One env per object (and goal-shape subset) per process: building the PyBullet world once
     saves start-up time; ``reset(seed=...)`` rebuilds the task, so results do not depend on what
     ran before."""
-    key = (obj, goal_shapes)
+    key = (obj, goal_shapes, bead_colors)
     if key not in _ENV_CACHE:
         from gym_deformable.env import DeformableEnv
 
-        _ENV_CACHE[key] = DeformableEnv(object=obj, goal_shapes=goal_shapes)
+        _ENV_CACHE[key] = DeformableEnv(object=obj, goal_shapes=goal_shapes, bead_colors=bead_colors)
     return _ENV_CACHE[key]
 
 
@@ -125,7 +125,7 @@ def run_task(
     from lerobot_graph_transporter.demonstrations.plan import task_seed
 
     start = time.perf_counter()
-    env = _env_for(task.object, task.goal_shapes)
+    env = _env_for(task.object, task.goal_shapes, task.bead_colors)
     actor = None if behaviour is None else actor_for(behaviour)
     skipped = dropped = 0
     info: dict = {}

@@ -405,6 +405,16 @@ def load_sidecar(root: Path) -> dict:
     return json.loads(path.read_text())
 
 
+def dataset_bead_colors(root: Path) -> str:
+    """How a dataset's images render the beads (its plan's ``bead_colors``; a merge's sources
+    agree, ``merge`` sees to it), so that a model is evaluated on the images it was trained on."""
+    sidecar = load_sidecar(root)
+    colors = {s["plan"].get("bead_colors", "uniform") for s in sidecar.get("sources", [sidecar])}
+    if len(colors) != 1:
+        raise ValueError(f"{root} mixes episodes of bead_colors {sorted(colors)}")
+    return colors.pop()
+
+
 def episode_goal_shapes(root: Path, split: str | None = None, progress: bool = False) -> dict[int, str]:
     """``{episode_index: goal shape}`` of one split (or all), for metrics per goal shape.
 
@@ -510,6 +520,12 @@ def merge(shards: list[Path], root: Path, repo_id: str) -> GenerationReport:
             source = len(sources) + (e.get("source", 0) if "sources" in sidecar else 0)
             episodes.append({**e, "episode_index": len(episodes), "source": source})
         sources += inner
+    colors = sorted({source["plan"].get("bead_colors", "uniform") for source in sources})
+    if len(colors) > 1:
+        raise ValueError(
+            f"the inputs render their beads differently (bead_colors {colors}): a model trained on both "
+            "would meet images of two kinds; merge datasets of one kind"
+        )
     by_plan: dict[str, list[tuple[int, int]]] = {}
     for source in sources:
         by_plan.setdefault(json.dumps(source["plan"], sort_keys=True), []).append(tuple(source["task_range"]))

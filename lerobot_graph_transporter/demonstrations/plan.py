@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 from gym_deformable.env import TASK_DESCRIPTIONS
+from gym_deformable.objects import BEAD_COLORS
 from gym_deformable.tasks import goal_shapes_for
 
 from lerobot_graph_transporter.demonstrations.dagger import Behaviour
@@ -30,6 +31,7 @@ class TaskSpec:
     split: str
     seed: int
     goal_shapes: tuple[str, ...] | None = None
+    bead_colors: str = "uniform"
 
 
 @dataclass(frozen=True)
@@ -43,7 +45,9 @@ class GenerationPlan:
     beta); ``inference_masks`` ... ``chain_links`` (one field per ``InferenceOverrides`` setting)
     replace the checkpoint's settings while it acts. ``goal_shapes`` draws every task's goal from
     those shapes only (each object from the listed shapes it has, e.g. N for the rope; None: the
-    paper's mix), for data aimed at one kind of goal."""
+    paper's mix), for data aimed at one kind of goal. ``bead_colors="hue"`` renders every bead in
+    its own hue (the env's make kwarg): the same tasks, physics and oracle actions as the paper's
+    one-colour object, only the images say which bead lies where."""
 
     tasks_per_object: int = 500
     objects: tuple[str, ...] = OBJECTS
@@ -59,6 +63,7 @@ class GenerationPlan:
     pick_prior: str | None = None
     chain_links: str | None = None
     goal_shapes: tuple[str, ...] | None = None
+    bead_colors: str = "uniform"
 
     def __post_init__(self) -> None:
         if self.tasks_per_object < 1:
@@ -77,6 +82,8 @@ class GenerationPlan:
             raise ValueError(f"max_actions must be >= 1, got {self.max_actions}")
         if not 0.0 <= self.oracle_share <= 1.0:
             raise ValueError(f"--oracle-share must be in [0, 1], got {self.oracle_share}")
+        if self.bead_colors not in BEAD_COLORS:
+            raise ValueError(f"--bead-colors must be one of {BEAD_COLORS}, got {self.bead_colors!r}")
         if self.goal_shapes is not None:
             by_object = goal_shapes_by_object(self.goal_shapes, self.objects)  # checks the names
             # one spelling per set, so a resumed run given the shapes in another order is the same plan
@@ -125,7 +132,8 @@ class GenerationPlan:
             for _ in range(sizes[split]):
                 for obj in self.objects:
                     index = len(out)
-                    out.append(TaskSpec(index, obj, split, task_seed(self.seed, index), shapes[obj]))
+                    seed = task_seed(self.seed, index)
+                    out.append(TaskSpec(index, obj, split, seed, shapes[obj], self.bead_colors))
         return out
 
     def to_json(self) -> dict:
@@ -135,6 +143,8 @@ class GenerationPlan:
             del d["goal_shapes"]  # plan.json of a default run stays as it was, so it still resumes
         else:
             d["goal_shapes"] = list(self.goal_shapes)
+        if self.bead_colors == "uniform":
+            del d["bead_colors"]  # likewise: plans written before marked beads resume unchanged
         return d
 
     @classmethod

@@ -31,6 +31,16 @@ GOAL_SHAPES_FILE = "goal_shapes.json"
 """Beside an object's lerobot-eval output made with ``--env.goal_shapes``: those shapes (none: all)."""
 
 
+BEAD_COLORS_FILE = "bead_colors.txt"
+"""Beside an object's lerobot-eval output made with ``--env.bead_colors`` other than uniform: that value."""
+
+
+def recorded_bead_colors(eval_output: Path) -> str:
+    """How an object's lerobot-eval output rendered its beads (``uniform`` when nothing says otherwise)."""
+    path = Path(eval_output) / BEAD_COLORS_FILE
+    return path.read_text().strip() if path.is_file() else "uniform"
+
+
 def recorded_goal_shapes(eval_output: Path) -> list[str] | None:
     """The goal shapes an object's lerobot-eval output was drawn from, None for the usual mix."""
     path = Path(eval_output) / GOAL_SHAPES_FILE
@@ -101,12 +111,14 @@ def held_out_success(
     threads: int | None = None,
     label: str | None = None,
     goal_shapes: tuple[str, ...] | None = None,
+    bead_colors: str = "uniform",
 ) -> dict:
     """``lerobot-eval`` of one object on ``eval_episodes`` held-out tasks from ``seed``, in the
     folder ``out`` (reused when it holds lerobot-eval's result), with the simulation fingerprint
     of the install that ran it kept beside it; ``label``: ``lerobot_runs.evaluate``'s.
     ``goal_shapes``: tasks whose goals are drawn from those shapes only (``--env.goal_shapes``;
-    other tasks than the usual ones, so ``out`` must be a folder of their own)."""
+    other tasks than the usual ones, so ``out`` must be a folder of their own). ``bead_colors``:
+    the env's rendering (``--env.bead_colors``; the same tasks, but images another model reads)."""
     if eval_episodes < 1:
         raise ValueError(f"eval_episodes must be >= 1, got {eval_episodes}")
     task = ENV_TASKS[obj]
@@ -115,6 +127,10 @@ def held_out_success(
     if done and (recorded := recorded_goal_shapes(out)) != asked:
         raise ValueError(
             f"{out} holds tasks of goal shapes {recorded or 'all'}, not {asked or 'all'}; remove it to re-run"
+        )
+    if done and (colors := recorded_bead_colors(out)) != bead_colors:
+        raise ValueError(
+            f"{out} holds episodes with bead_colors={colors}, not {bead_colors}; remove it to re-run"
         )
     if not done:
         print(f"lerobot-eval {checkpoint} on {task}: {eval_episodes} held-out tasks", flush=True)
@@ -130,7 +146,10 @@ def held_out_success(
         policy_overrides=(overrides or InferenceOverrides()).given() or None,
         threads=threads,
         label=label,
-        env_overrides=None if goal_shapes is None else {"goal_shapes": "[" + ",".join(goal_shapes) + "]"},
+        env_overrides={
+            **({} if goal_shapes is None else {"goal_shapes": "[" + ",".join(goal_shapes) + "]"}),
+            **({} if bead_colors == "uniform" else {"bead_colors": bead_colors}),
+        } or None,
     )
     if summary["n_tasks"] != eval_episodes:
         raise ValueError(
@@ -142,8 +161,11 @@ def held_out_success(
         (out / FINGERPRINT_FILE).write_text(simulation_fingerprint() + "\n")
         if asked is not None:
             (out / GOAL_SHAPES_FILE).write_text(json.dumps(asked) + "\n")
+        if bead_colors != "uniform":
+            (out / BEAD_COLORS_FILE).write_text(bead_colors + "\n")
     summary["simulation_fingerprint"] = recorded_fingerprint(out)
     summary["goal_shapes"] = asked  # what the folder records: checked above, or written just now
+    summary["bead_colors"] = bead_colors
     return summary
 
 

@@ -63,6 +63,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     eval_suffix = suffix
     if shapes is not None:
         eval_suffix += "_goal_shapes_" + "_".join(goal_shapes_spelling(shapes))
+    # The held-out tasks are rendered as the model's data were (the same tasks either way).
+    bead_colors = _bead_colors(args.bead_colors, args.dataset_root)
+    if bead_colors != "uniform":
+        eval_suffix += f"_{bead_colors}_beads"
     if args.no_imitation and not imitation_cache.exists():  # success alone
         errors: dict = {}
     elif not args.no_imitation and args.dataset_root is None:
@@ -84,7 +88,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             held_out_success, checkpoint=args.policy_path, obj=obj, out=out, eval_episodes=args.eval_episodes,
             seed=args.seed, eval_batch_size=args.eval_batch_size, device=args.device, overrides=overrides,
             label=obj,  # one checkpoint here: the object tells the two runs' echoed lines apart
-            goal_shapes=None if shapes is None else shapes[obj],
+            goal_shapes=None if shapes is None else shapes[obj], bead_colors=bead_colors,
         )
         for obj, out in outs.items()
     }
@@ -99,7 +103,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         try:
             theirs = None if shapes is None else goal_shapes_by_object(args.goal_shapes, (obj,))[obj]
             successes[obj] = held_out_success(args.policy_path, obj, out, args.eval_episodes, seed=args.seed,
-                                              progress=False, overrides=overrides, goal_shapes=theirs)
+                                              progress=False, overrides=overrides, goal_shapes=theirs,
+                                              bead_colors=bead_colors)
         except ValueError as err:  # another --eval-episodes: not the same measurement
             print(f"{obj}: the earlier run in {out} is left out of the summary ({err})", file=sys.stderr)
             continue
@@ -141,6 +146,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
                 "threads": args.threads,
                 "jobs": args.jobs,
                 "goal_shapes": None if shapes is None else {obj: list(v) for obj, v in shapes.items()},
+                "bead_colors": bead_colors,
                 "objects": list(objects),
                 **measured,
             },
@@ -149,6 +155,22 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     )
     print(f"written to {summary}")
     return 0
+
+
+def _bead_colors(asked: str | None, dataset_root: Path | None) -> str:
+    """``evaluate``'s rendering: the one asked for, else the dataset's; asking for another than the
+    dataset's is an error (its imitation error would be measured on other images than the tasks')."""
+    from lerobot_graph_transporter.demonstrations.generate import SIDECAR, dataset_bead_colors
+
+    theirs = None
+    if dataset_root is not None and (Path(dataset_root) / SIDECAR).is_file():
+        theirs = dataset_bead_colors(dataset_root)
+    if asked is not None and theirs is not None and asked != theirs:
+        raise ValueError(
+            f"--bead-colors {asked}, but {dataset_root}'s images have bead_colors={theirs}: evaluate a "
+            "model on the kind of images it was trained on (leave --bead-colors out to follow the dataset)"
+        )
+    return asked or theirs or "uniform"
 
 
 def load_run(label: str, path: Path) -> dict:
@@ -556,6 +578,15 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "to measure one kind of goal on many tasks; other tasks than the usual ones, so their own "
         "folders and summary_..._goal_shapes_<shapes>.json; the imitation error is then that of the "
         "split's frames of those shapes",
+    )
+    p.add_argument(
+        "--bead-colors",
+        choices=["uniform", "hue"],
+        default=None,
+        help="how the held-out tasks render the beads (lerobot-eval's --env.bead_colors): uniform, the "
+        "paper's one colour, or hue, every bead in its own (the same tasks; for a model trained on "
+        "`generate --bead-colors hue`); default: as --dataset.root's images, else uniform. hue runs "
+        "have their own folders and summary_..._hue_beads.json",
     )
     p.add_argument(
         "--eval-batch-size", type=_positive_int, default=2, help="envs lerobot-eval runs in parallel"
