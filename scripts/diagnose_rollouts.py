@@ -129,6 +129,12 @@ def main(argv: list[str] | None = None) -> None:
         default=EVAL_SEED,
         help=f"seed of the first task (default {EVAL_SEED}, evaluate's held-out tasks; 300000: tuning tasks)",
     )
+    parser.add_argument(
+        "--bead-colors",
+        choices=["uniform", "hue"],
+        default="uniform",
+        help="the env's rendering: hue for a model trained on `generate --bead-colors hue`",
+    )
     parser.add_argument("--output", type=Path, default=None, help="write the per-episode traces here")
     add_inference_arguments(parser)
     args = parser.parse_args(argv)
@@ -139,7 +145,7 @@ def main(argv: list[str] | None = None) -> None:
     from tqdm.auto import tqdm
 
     actor = PolicyActor(args.policy_path, InferenceOverrides.from_args(args))
-    env = gym.make(f"gym_deformable/{args.task}")
+    env = gym.make(f"gym_deformable/{args.task}", bead_colors=args.bead_colors)
     episodes = [
         rollout(actor, env, args.seed + k)
         for k in tqdm(range(args.episodes), desc=args.task)

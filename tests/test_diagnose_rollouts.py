@@ -57,3 +57,28 @@ def test_the_script_rolls_a_checkpoint_out_from_the_seed_given(trained, tmp_path
     assert episode["seed"] == 5 and episode["distances"][0] == info["distance"]
     assert len(episode["actions"]) == len(episode["distances"]) - 1 >= 1
     assert "Rope-v0: " in capsys.readouterr().out
+
+
+def test_the_script_renders_the_beads_as_asked(trained, tmp_path, monkeypatch):
+    """--bead-colors hue: the episode runs in the hue env (the same task, so the same start)."""
+    import gymnasium as gym
+
+    script = _script()
+    made = []
+    make = gym.make
+
+    def recording_make(*args, **kwargs):
+        made.append(make(*args, **kwargs))
+        return made[-1]
+
+    monkeypatch.setattr(gym, "make", recording_make)
+    ckpt = trained / "checkpoints" / "last" / "pretrained_model"
+    out = tmp_path / "traces.json"
+    script.main(["--policy.path", str(ckpt), "--task", "Rope-v0", "--episodes", "1", "--seed", "5",
+                 "--bead-colors", "hue", "--output", str(out)])
+    assert [env.unwrapped.bead_colors for env in made] == ["hue"]
+    (episode,) = json.loads(out.read_text())
+    plain = make("gym_deformable/Rope-v0", disable_env_checker=True)
+    _, info = plain.reset(seed=5)
+    plain.close()
+    assert episode["distances"][0] == info["distance"]
