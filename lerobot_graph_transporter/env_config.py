@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import gymnasium as gym
 from gym_deformable.camera import IMAGE_SIZE
-from gym_deformable.objects import BEAD_COLORS
+from gym_deformable.objects import check_bead_colors
 from gym_deformable.state import ENV_STATE_DIM
 from gym_deformable.tasks import goal_shapes_for
 from lerobot.configs.types import FeatureType, PolicyFeature
@@ -63,8 +63,7 @@ class DeformableEnvConfig(EnvConfig):
                 raise ValueError(f"--env.episode_length must be >= 1, got {self.episode_length}")
             if self.goal_shapes is not None:
                 goal_shapes_for(self.task == "RopeRing-v0", self.goal_shapes)
-            if self.bead_colors not in BEAD_COLORS:
-                raise ValueError(f"--env.bead_colors must be one of {BEAD_COLORS}, got {self.bead_colors!r}")
+            check_bead_colors(self.bead_colors, "--env.bead_colors")
 
     @property
     def package_name(self) -> str:

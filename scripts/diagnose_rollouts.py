@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 from gym_deformable import MAX_EPISODE_STEPS as MAX_ACTIONS
+from gym_deformable.objects import BEAD_COLORS
 from gym_deformable.oracle import best_correspondence
 
 from lerobot_graph_transporter.demonstrations.dagger import PolicyActor
@@ -131,7 +132,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument(
         "--bead-colors",
-        choices=["uniform", "hue"],
+        choices=BEAD_COLORS,
         default="uniform",
         help="the env's rendering: hue for a model trained on `generate --bead-colors hue`",
     )

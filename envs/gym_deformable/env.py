@@ -44,7 +44,7 @@ from gym_deformable.camera import (
     heights_above_table,
     render_top_down,
 )
-from gym_deformable.objects import BEAD_COLORS, PHYSICS, BeadChain
+from gym_deformable.objects import PHYSICS, BeadChain, check_bead_colors
 from gym_deformable.robot import (
     CRUMPLE_SETTLE_STEPS,
     FreeSuction,
@@ -105,8 +105,7 @@ class DeformableEnv(gym.Env):
             raise ValueError(f"obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
         if not isinstance(image_size, (int, np.integer)) or image_size < 16:
             raise ValueError(f"image_size must be an int >= 16, got {image_size!r}")
-        if bead_colors not in BEAD_COLORS:
-            raise ValueError(f"bead_colors must be one of {BEAD_COLORS}, got {bead_colors!r}")
+        check_bead_colors(bead_colors)
         self.bead_colors = bead_colors
         self.object = object
         self.render_mode = render_mode

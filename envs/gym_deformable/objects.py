@@ -58,9 +58,14 @@ def hue_fraction(hue: np.ndarray, is_ring: bool) -> np.ndarray:
     return np.clip(hue / ROPE_HUE_SPAN, 0.0, 1.0)
 
 
+def check_bead_colors(value: str, name: str = "bead_colors") -> None:
+    """One check for every place that takes the setting (``name``: the flag the user typed)."""
+    if value not in BEAD_COLORS:
+        raise ValueError(f"{name} must be one of {BEAD_COLORS}, got {value!r}")
+
+
 def bead_rgba(index: int, n: int, is_ring: bool, colors: str) -> tuple[float, float, float, float]:
-    if colors not in BEAD_COLORS:
-        raise ValueError(f"bead_colors must be one of {BEAD_COLORS}, got {colors!r}")
+    check_bead_colors(colors)
     if colors == "uniform":
         return RING_COLOR if is_ring else ROPE_COLOR
     return (*colorsys.hsv_to_rgb(float(bead_hue(index, n, is_ring)), 0.9, 0.9), 1.0)

@@ -405,14 +405,20 @@ def load_sidecar(root: Path) -> dict:
     return json.loads(path.read_text())
 
 
+def _sources_bead_colors(sources: list[dict]) -> list[str]:
+    """The ``bead_colors`` of the plans of a dataset's sources, each once (plans from before the
+    setting existed are uniform)."""
+    return sorted({source["plan"].get("bead_colors", "uniform") for source in sources})
+
+
 def dataset_bead_colors(root: Path) -> str:
     """How a dataset's images render the beads (its plan's ``bead_colors``; a merge's sources
     agree, ``merge`` sees to it), so that a model is evaluated on the images it was trained on."""
     sidecar = load_sidecar(root)
-    colors = {s["plan"].get("bead_colors", "uniform") for s in sidecar.get("sources", [sidecar])}
+    colors = _sources_bead_colors(sidecar.get("sources", [sidecar]))
     if len(colors) != 1:
-        raise ValueError(f"{root} mixes episodes of bead_colors {sorted(colors)}")
-    return colors.pop()
+        raise ValueError(f"{root} mixes episodes of bead_colors {colors}")
+    return colors[0]
 
 
 def episode_goal_shapes(root: Path, split: str | None = None, progress: bool = False) -> dict[int, str]:
@@ -520,7 +526,7 @@ def merge(shards: list[Path], root: Path, repo_id: str) -> GenerationReport:
             source = len(sources) + (e.get("source", 0) if "sources" in sidecar else 0)
             episodes.append({**e, "episode_index": len(episodes), "source": source})
         sources += inner
-    colors = sorted({source["plan"].get("bead_colors", "uniform") for source in sources})
+    colors = _sources_bead_colors(sources)
     if len(colors) > 1:
         raise ValueError(
             f"the inputs render their beads differently (bead_colors {colors}): a model trained on both "

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 from gym_deformable.env import TASK_DESCRIPTIONS
-from gym_deformable.objects import BEAD_COLORS
+from gym_deformable.objects import check_bead_colors
 from gym_deformable.tasks import goal_shapes_for
 
 from lerobot_graph_transporter.demonstrations.dagger import Behaviour
@@ -82,8 +82,7 @@ class GenerationPlan:
             raise ValueError(f"max_actions must be >= 1, got {self.max_actions}")
         if not 0.0 <= self.oracle_share <= 1.0:
             raise ValueError(f"--oracle-share must be in [0, 1], got {self.oracle_share}")
-        if self.bead_colors not in BEAD_COLORS:
-            raise ValueError(f"--bead-colors must be one of {BEAD_COLORS}, got {self.bead_colors!r}")
+        check_bead_colors(self.bead_colors, "--bead-colors")
         if self.goal_shapes is not None:
             by_object = goal_shapes_by_object(self.goal_shapes, self.objects)  # checks the names
             # one spelling per set, so a resumed run given the shapes in another order is the same plan
