@@ -267,6 +267,7 @@ def _evaluate_args(ckpt: Path, dataset: Path, out: Path, *extra: str) -> list[st
 
 def test_evaluate_command_measures_both_objects_and_resumes(trained, tiny_dataset, tmp_path, capsys):
     from lerobot_graph_transporter.cli import main as cli_main
+    from lerobot_graph_transporter.demonstrations.generate import dataset_digest
 
     ckpt = trained / "checkpoints" / "last" / "pretrained_model"
     args = _evaluate_args(ckpt, tiny_dataset, tmp_path / "evaluate")
@@ -278,6 +279,8 @@ def test_evaluate_command_measures_both_objects_and_resumes(trained, tiny_datase
     assert "| rope |" in capsys.readouterr().out
     # a second run reuses what was measured: a planted imitation value comes back unchanged
     cache = tmp_path / "evaluate" / "imitation_test.json"
+    record = json.loads((tmp_path / "evaluate" / "imitation_test.dataset.json").read_text())
+    assert record["digest"] == dataset_digest(tiny_dataset) and record["repo_id"] == TINY_REPO_ID
     planted = json.loads(cache.read_text())
     planted["rope"]["e_pick"] = 0.5
     cache.write_text(json.dumps(planted))
@@ -590,7 +593,10 @@ def test_evaluate_bead_colors_follow_the_dataset_into_their_own_folders(tmp_path
     data = tmp_path / "hue_data"
     (data / SIDECAR).parent.mkdir(parents=True)
     (data / SIDECAR).write_text(json.dumps({"plan": {"bead_colors": "hue"}, "episodes": []}))
-    (tmp_path / "imitation_test.json").write_text(json.dumps({"rope": {"e_pick": 0.1, "e_place": 0.2}}))
+    hue_errors = {"rope": {"e_pick": 0.1, "e_place": 0.2}}
+    (tmp_path / "imitation_test_hue_beads.json").write_text(json.dumps(hue_errors))
+    # the one-colour test frames' errors are another measurement, never read as the hue ones
+    (tmp_path / "imitation_test.json").write_text(json.dumps({"rope": {"e_pick": 0.7, "e_place": 0.7}}))
     n_runs = len(commands)
     with_data = [*args[:-3], f"--dataset.root={data}", "--objects", "rope"]
     assert cli_main(with_data) == 0
@@ -603,6 +609,58 @@ def test_evaluate_bead_colors_follow_the_dataset_into_their_own_folders(tmp_path
     beside.unlink()
     assert cli_main([*args, "--bead-colors", "hue"]) == 2
     assert "holds episodes with bead_colors=uniform, not hue" in capsys.readouterr().err
+
+
+def _fake_dataset(folder: Path, seeds: list[int]) -> Path:
+    """A dataset's sidecar alone (what ``generate.dataset_digest`` reads): one rope test episode per seed."""
+    from lerobot_graph_transporter.demonstrations.generate import SIDECAR
+
+    episodes = [{"episode_index": i, "object": "rope", "split": "test", "seed": seed}
+                for i, seed in enumerate(seeds)]
+    (folder / SIDECAR).parent.mkdir(parents=True)
+    (folder / SIDECAR).write_text(json.dumps({"plan": {}, "episodes": episodes}))
+    return folder
+
+
+def test_evaluate_never_reads_one_datasets_imitation_error_as_anothers(tmp_path, monkeypatch, capsys):
+    """The imitation cache records the dataset it was measured on: a copy of it reads the cache,
+    another dataset (other tasks) is refused with what to do; a cache from before the record is read."""
+    from lerobot_graph_transporter.cli import main as cli_main
+    from lerobot_graph_transporter.demonstrations.generate import dataset_digest
+    from lerobot_graph_transporter.evaluation import checkpoint
+
+    _faked_eval_commands(monkeypatch)
+    measured: list[Path] = []
+
+    def fake_measure(ckpt, root, repo_id, split, **kwargs):
+        measured.append(Path(root))
+        return {"rope": {"e_pick": 0.1 * len(measured), "e_place": 0.2}}
+
+    monkeypatch.setattr(checkpoint, "evaluate_imitation", fake_measure)
+    ckpt = _checkpoint_files(tmp_path / "ckpt")
+    first = _fake_dataset(tmp_path / "first", [11, 12])
+    out = tmp_path / "out"
+
+    def evaluate(data: Path) -> int:
+        return cli_main(["evaluate", f"--policy.path={ckpt}", f"--dataset.root={data}", f"--output-dir={out}",
+                         "--eval-episodes=2", "--objects", "rope"])
+
+    assert evaluate(first) == 0 and measured == [first]
+    record = json.loads((out / "imitation_test.dataset.json").read_text())
+    assert record["digest"] == dataset_digest(first) and record["root"] == str(first)
+    # the same dataset elsewhere is the same measurement
+    copy = _fake_dataset(tmp_path / "copy", [11, 12])
+    assert evaluate(copy) == 0 and measured == [first]
+    # other tasks: refused, the cache and the summary left as they were
+    other = _fake_dataset(tmp_path / "other", [11, 13])
+    capsys.readouterr()
+    assert evaluate(other) == 2 and measured == [first]
+    err = capsys.readouterr().err
+    assert "measured on another dataset" in err and str(first) in err and "--output-dir" in err
+    assert json.loads((out / "summary.json").read_text())["rope"]["e_pick"] == 0.1
+    # a cache written before the record: taken as it is (nothing to tell it by)
+    (out / "imitation_test.dataset.json").unlink()
+    assert evaluate(other) == 0 and measured == [first]
 
 
 def test_evaluate_reports_the_success_per_goal_shape_of_each_task(tmp_path, monkeypatch, capsys):

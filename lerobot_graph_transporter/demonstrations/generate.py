@@ -10,6 +10,7 @@ Layout on disk, for ``--root out/ds``:
 
 from __future__ import annotations
 
+import hashlib
 import json
 import multiprocessing as mp
 import shutil
@@ -419,6 +420,15 @@ def dataset_bead_colors(root: Path) -> str:
     if len(colors) != 1:
         raise ValueError(f"{root} mixes episodes of bead_colors {colors}")
     return colors[0]
+
+
+def dataset_digest(root: Path) -> str:
+    """What tells one dataset from another for a measurement on it: its episodes' tasks (object,
+    split, seed) and how its images render the beads, not where it lies (a copy is the same)."""
+    sidecar = load_sidecar(root)
+    tasks = [[e["episode_index"], e["object"], e["split"], e["seed"]] for e in sidecar["episodes"]]
+    text = json.dumps({"bead_colors": dataset_bead_colors(root), "episodes": tasks}, separators=(",", ":"))
+    return hashlib.sha1(text.encode()).hexdigest()[:16]
 
 
 def episode_goal_shapes(root: Path, split: str | None = None, progress: bool = False) -> dict[int, str]:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from gym_deformable.fingerprint import simulation_fingerprint
 
+from lerobot_graph_transporter.demonstrations.generate import SIDECAR, dataset_digest
 from lerobot_graph_transporter.evaluation import lerobot_runs
 from lerobot_graph_transporter.evaluation.imitation import evaluate_imitation
 from lerobot_graph_transporter.inference_overrides import InferenceOverrides
@@ -83,8 +84,18 @@ def imitation_errors(
     """``{object: {e_pick, e_place, n_frames, by_shape}}`` on ``split``, kept in the JSON file
     ``cache`` (reused when it exists, unless ``per_shape`` asks for the per-goal-shape errors a
     cache written before they were measured lacks, and the dataset is there to measure them); it
-    runs in this process, its torch threads capped to ``threads``."""
+    runs in this process, its torch threads capped to ``threads``. The dataset measured on is
+    recorded beside the cache (``dataset_record``); given another one, the cache is not reused as
+    its measurement: that is an error (caches from before the record are taken as they are)."""
+    digest = _dataset_digest(dataset_root)
     if cache.exists():
+        record = dataset_record(cache)
+        theirs = json.loads(record.read_text()) if digest is not None and record.is_file() else None
+        if theirs is not None and theirs["digest"] != digest:
+            raise ValueError(
+                f"{cache} holds the imitation error measured on another dataset ({theirs['root']}, "
+                f"{theirs['repo_id']}) than {dataset_root}: evaluate into another --output-dir, or remove it"
+            )
         cached = json.loads(cache.read_text())
         if not per_shape or dataset_root is None or all("by_shape" in e for e in cached.values()):
             return cached
@@ -95,7 +106,22 @@ def imitation_errors(
         )
     cache.parent.mkdir(parents=True, exist_ok=True)
     cache.write_text(json.dumps(errors, indent=2))
+    if digest is not None:
+        record = {"root": str(dataset_root), "repo_id": repo_id, "digest": digest}
+        dataset_record(cache).write_text(json.dumps(record, indent=2))
     return errors
+
+
+def dataset_record(cache: Path) -> Path:
+    """Beside an imitation cache: which dataset it was measured on (``generate.dataset_digest``)."""
+    return cache.with_name(cache.stem + ".dataset.json")
+
+
+def _dataset_digest(dataset_root: Path | None) -> str | None:
+    """``generate.dataset_digest`` of a dataset made by ``generate``; None without one."""
+    if dataset_root is None or not (Path(dataset_root) / SIDECAR).is_file():
+        return None
+    return dataset_digest(dataset_root)
 
 
 def held_out_success(

@@ -55,7 +55,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     # Another inference setting is another measurement: its own cache files, never the checkpoint's.
     overrides = InferenceOverrides.from_args(args)
     suffix = overrides.suffix()
-    imitation_cache = args.output_dir / f"imitation_{args.split}{suffix}.json"
+    # The held-out tasks are rendered as the model's data were (the same tasks either way); the
+    # test frames of the other kind of images are another measurement: their own cache too.
+    bead_colors = _bead_colors(args.bead_colors, args.dataset_root)
+    beads_suffix = "" if bead_colors == "uniform" else f"_{bead_colors}_beads"
+    imitation_cache = args.output_dir / f"imitation_{args.split}{suffix}{beads_suffix}.json"
     objects = tuple(dict.fromkeys(args.objects))
     # Tasks drawn from some goal shapes only are other tasks: their own folders; the imitation
     # error is then that of the split's frames of those shapes (measured per shape, one cache).
@@ -63,10 +67,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     eval_suffix = suffix
     if shapes is not None:
         eval_suffix += "_goal_shapes_" + "_".join(goal_shapes_spelling(shapes))
-    # The held-out tasks are rendered as the model's data were (the same tasks either way).
-    bead_colors = _bead_colors(args.bead_colors, args.dataset_root)
-    if bead_colors != "uniform":
-        eval_suffix += f"_{bead_colors}_beads"
+    eval_suffix += beads_suffix
     if args.no_imitation and not imitation_cache.exists():  # success alone
         errors: dict = {}
     elif not args.no_imitation and args.dataset_root is None:
@@ -586,7 +587,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         help="how the held-out tasks render the beads (lerobot-eval's --env.bead_colors): uniform, the "
         "paper's one colour, or hue, every bead in its own (the same tasks; for a model trained on "
         "`generate --bead-colors hue`); default: as --dataset.root's images, else uniform. hue runs "
-        "have their own folders and summary_..._hue_beads.json",
+        "have their own folders, imitation_..._hue_beads.json and summary_..._hue_beads.json",
     )
     p.add_argument(
         "--eval-batch-size", type=_positive_int, default=2, help="envs lerobot-eval runs in parallel"
