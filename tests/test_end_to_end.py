@@ -609,6 +609,15 @@ def test_evaluate_bead_colors_follow_the_dataset_into_their_own_folders(tmp_path
     beside.unlink()
     assert cli_main([*args, "--bead-colors", "hue"]) == 2
     assert "holds episodes with bead_colors=uniform, not hue" in capsys.readouterr().err
+    # no dataset given: the checkpoint's training data say (lerobot-train's train_config.json)
+    (ckpt / "train_config.json").write_text(json.dumps({"dataset": {"root": str(data)}}))
+    elsewhere = [*args[:2], f"--output-dir={tmp_path / 'second'}", *args[3:]]
+    assert cli_main(elsewhere) == 0
+    assert "--env.bead_colors=hue" in commands[-1]
+    assert "the checkpoint's training data" in capsys.readouterr().out
+    (ckpt / "train_config.json").write_text(json.dumps({"dataset": {"root": str(tmp_path / "gone")}}))
+    assert cli_main([*args[:2], f"--output-dir={tmp_path / 'third'}", *args[3:]]) == 0
+    assert not any(a.startswith("--env.bead_colors") for a in commands[-1])
 
 
 def _fake_dataset(folder: Path, seeds: list[int]) -> Path:

@@ -57,7 +57,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     suffix = overrides.suffix()
     # The held-out tasks are rendered as the model's data were (the same tasks either way); the
     # test frames of the other kind of images are another measurement: their own cache too.
-    bead_colors = _bead_colors(args.bead_colors, args.dataset_root)
+    bead_colors = _bead_colors(args.bead_colors, args.dataset_root, args.policy_path)
     beads_suffix = "" if bead_colors == "uniform" else f"_{bead_colors}_beads"
     imitation_cache = args.output_dir / f"imitation_{args.split}{suffix}{beads_suffix}.json"
     objects = tuple(dict.fromkeys(args.objects))
@@ -158,9 +158,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _bead_colors(asked: str | None, dataset_root: Path | None) -> str:
+def _bead_colors(asked: str | None, dataset_root: Path | None, policy_path: Path | None = None) -> str:
     """``evaluate``'s rendering: the one asked for, else the dataset's; asking for another than the
-    dataset's is an error (its imitation error would be measured on other images than the tasks')."""
+    dataset's is an error (its imitation error would be measured on other images than the tasks').
+    Without a dataset, the one the checkpoint was trained on where it is still there (its
+    ``train_config.json``), so that a model of marked beads is not run on one colour unasked."""
     from lerobot_graph_transporter.demonstrations.generate import SIDECAR, dataset_bead_colors
 
     theirs = None
@@ -171,7 +173,27 @@ def _bead_colors(asked: str | None, dataset_root: Path | None) -> str:
             f"--bead-colors {asked}, but {dataset_root}'s images have bead_colors={theirs}: evaluate a "
             "model on the kind of images it was trained on (leave --bead-colors out to follow the dataset)"
         )
+    if asked is None and theirs is None and policy_path is not None:
+        trained_on = _training_dataset(Path(policy_path))
+        if trained_on is not None and (trained_on / SIDECAR).is_file():
+            theirs = dataset_bead_colors(trained_on)
+            print(f"bead_colors={theirs}, as the images of {trained_on}, the checkpoint's training data "
+                  "(--bead-colors to choose)", flush=True)
     return asked or theirs or "uniform"
+
+
+def _training_dataset(policy_path: Path) -> Path | None:
+    """The ``--dataset.root`` a checkpoint was trained on, from lerobot-train's ``train_config.json``
+    beside it; None where it is not recorded (a Hub download names the trainer's own paths, which
+    are then not here, and the caller finds no dataset there)."""
+    config = policy_path / "train_config.json"
+    if not config.is_file():
+        return None
+    try:
+        root = json.loads(config.read_text()).get("dataset", {}).get("root")
+    except (json.JSONDecodeError, AttributeError):
+        return None
+    return Path(root) if root else None
 
 
 def load_run(label: str, path: Path) -> dict:
@@ -586,7 +608,9 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="how the held-out tasks render the beads (lerobot-eval's --env.bead_colors): uniform, the "
         "paper's one colour, or hue, every bead in its own (the same tasks; for a model trained on "
-        "`generate --bead-colors hue`); default: as --dataset.root's images, else uniform. hue runs "
+        "`generate --bead-colors hue`); default: as --dataset.root's images, else as those the "
+        "checkpoint was trained on (its train_config.json's dataset, where it is still there), else "
+        "uniform. hue runs "
         "have their own folders, imitation_..._hue_beads.json and summary_..._hue_beads.json",
     )
     p.add_argument(
