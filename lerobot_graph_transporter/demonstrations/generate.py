@@ -415,7 +415,10 @@ def _sources_bead_colors(sources: list[dict]) -> list[str]:
 def dataset_bead_colors(root: Path) -> str:
     """How a dataset's images render the beads (its plan's ``bead_colors``; a merge's sources
     agree, ``merge`` sees to it), so that a model is evaluated on the images it was trained on."""
-    sidecar = load_sidecar(root)
+    return _sidecar_bead_colors(load_sidecar(root), root)
+
+
+def _sidecar_bead_colors(sidecar: dict, root: Path) -> str:
     colors = _sources_bead_colors(sidecar.get("sources", [sidecar]))
     if len(colors) != 1:
         raise ValueError(f"{root} mixes episodes of bead_colors {colors}")
@@ -427,7 +430,8 @@ def dataset_digest(root: Path) -> str:
     split, seed) and how its images render the beads, not where it lies (a copy is the same)."""
     sidecar = load_sidecar(root)
     tasks = [[e["episode_index"], e["object"], e["split"], e["seed"]] for e in sidecar["episodes"]]
-    text = json.dumps({"bead_colors": dataset_bead_colors(root), "episodes": tasks}, separators=(",", ":"))
+    colors = _sidecar_bead_colors(sidecar, root)  # the sidecar read once
+    text = json.dumps({"bead_colors": colors, "episodes": tasks}, separators=(",", ":"))
     return hashlib.sha1(text.encode()).hexdigest()[:16]
 
 
