@@ -100,7 +100,10 @@ class GraphTransporterConfig(PreTrainedConfig):
             (default): the shortest chain by straight distances. ``"on_object"``: a link whose
             segment crosses the table costs up to 11 times its length (``model.chain.
             link_lengths``), so a bunched rope's chain follows the rope instead of zigzagging
-            between strokes that lie closer than its points are spaced.
+            between strokes that lie closer than its points are spaced. ``"hue"``: no chain is
+            guessed; each point's place along the object is read from its colour (``model.chain.
+            HueTransfer``), for images whose beads are each in their own hue (``generate
+            --bead-colors hue``, ``--env.bead_colors=hue``); one-colour images raise an error.
         mask_std: Standard deviation of the Gaussian masks M_t and M_g, in the [-1, 1]
             normalised image frame (the authors' code: inverse std 10, i.e. 0.1).
         crop_size: Side of the query crop and of the place kernel, in pixels. The paper's 64 px

@@ -52,8 +52,9 @@ _HELP = {
     "pick_prior": "weight the pick map before its argmax: none, or chain (each object pixel's distance to "
     "its target along the object, the oracle's pick rule; not in the paper, docs/benchmarks.md section 3)",
     "chain_links": "how the chains of place_source / pick_prior chain join an image's object points: "
-    "straight (shortest by straight distances) or on_object (links across the table cost more, so a "
-    "bunched rope is followed along itself; docs/benchmarks.md section 3)",
+    "straight (shortest by straight distances), on_object (links across the table cost more, so a "
+    "bunched rope is followed along itself), or hue (each point's place read from its colour; for a "
+    "model trained on generate --bead-colors hue data; docs/benchmarks.md section 3)",
 }
 
 

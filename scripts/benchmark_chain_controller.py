@@ -10,7 +10,8 @@ chain`` is the learned pick's.
 
 ``--bead-colors hue`` asks what the images lack: the env renders every bead in its own hue (the
 same tasks and physics), and the same rule reads each point's place along the object from its
-colour instead of from a chain (``hue_action``), so beads where strokes touch are told apart.
+colour instead of from a chain (``--links hue``, its default there: ``model.chain.HueTransfer``,
+as ``--policy.chain_links=hue``), so beads where strokes touch are told apart.
 ``--image-size`` renders the same scene finer.
 
 Example: ``python scripts/benchmark_chain_controller.py --episodes 100 --seed 100000
@@ -29,69 +30,26 @@ import gymnasium as gym
 import numpy as np
 from gym_deformable import MAX_EPISODE_STEPS, camera
 from gym_deformable.fingerprint import simulation_fingerprint
-from gym_deformable.objects import BEAD_COLORS, hue_fraction
+from gym_deformable.objects import BEAD_COLORS
 from tqdm.auto import tqdm
 
 from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED
 from lerobot_graph_transporter.evaluation.metrics import wilson_interval
-from lerobot_graph_transporter.model.chain import CHAIN_LINKS, chain_action, object_points
+from lerobot_graph_transporter.model.chain import CHAIN_LINKS, chain_action
 
 TASKS = {"rope": "gym_deformable/Rope-v0", "ring": "gym_deformable/RopeRing-v0"}
 
 
-def hue_fractions(image: np.ndarray, points: np.ndarray, closed: bool) -> np.ndarray:
-    """Where along the object (0 to 1) each ``(row, col)`` point of a ``bead_colors="hue"`` image
-    lies: its pixel's hue through ``objects.hue_fraction``."""
-    from matplotlib.colors import rgb_to_hsv
-
-    rows, cols = np.clip(np.floor(points).astype(int), 0, np.array(image.shape[:2]) - 1).T
-    return hue_fraction(rgb_to_hsv(np.clip(image[rows, cols], 0.0, 1.0))[:, 0], closed)
-
-
-def hue_action(
-    current: np.ndarray, goal: np.ndarray, closed: bool, count: int
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """``chain_action``'s rule with each point's place along the object read from its colour: of
-    the current image's ``object_points``, pick the one farthest from its target and place it
-    there. A target is the mean of the three goal-image points nearest in place along the object,
-    under the reading of the goal (the rope either way round; the ring also turned along itself by
-    any whole bead) whose targets lie closest to the points: the env's best correspondence, as the
-    chains take it. Pixel (row, col) floats, or None when either image shows fewer than 3 object
-    pixels."""
-    points, goal_points = object_points(current, count), object_points(goal, 2 * count)
-    if len(points) < 3 or len(goal_points) < 3:
-        return None
-    here, there = hue_fractions(current, points, closed), hue_fractions(goal, goal_points, closed)
-    shifts = np.arange(count) / count if closed else np.zeros(1)
-    best, targets = np.inf, points
-    for sign in (1.0, -1.0):
-        for shift in shifts:
-            wanted = (sign * here + shift) % 1.0 if closed else (here if sign > 0 else 1.0 - here)
-            apart = np.abs(there[None] - wanted[:, None])
-            if closed:
-                apart = np.minimum(apart, 1.0 - apart)
-            candidate = goal_points[np.argsort(apart, axis=1, kind="stable")[:, :3]].mean(axis=1)
-            error = float(np.linalg.norm(candidate - points, axis=1).mean())
-            if error < best - 1e-12:
-                best, targets = error, candidate
-    k = int(np.argmax(np.linalg.norm(targets - points, axis=1)))
-    return points[k], targets[k]
-
-
 def episode(env, seed: int, links: str = "straight") -> dict:
     """One task with the chain controller (its chains joined as ``links`` says, read from the
-    env's images at their own size; ``hue_action`` when the env colours its beads by hue); the
-    env's success, actions used and goal shape."""
+    env's images at their own size); the env's success, actions used and goal shape."""
     obs, info = env.reset(seed=seed)
     unwrapped = env.unwrapped
     closed, count, size = unwrapped.is_ring, unwrapped.n_beads, unwrapped.image_size
     actions = 0
     while not info["is_success"] and actions < MAX_EPISODE_STEPS:
         current, goal = obs["pixels"]["top"] / 255.0, obs["pixels"]["goal"] / 255.0
-        if unwrapped.bead_colors == "hue":
-            act = hue_action(current, goal, closed, count)
-        else:
-            act = chain_action(current, goal, closed, count, links)
+        act = chain_action(current, goal, closed, count, links)
         if act is None:  # nothing to see: count it as a failed episode
             break
         pick, place = (camera.pixel_to_table(rc, size) for rc in act)
@@ -114,7 +72,7 @@ def summary(
 ) -> dict:
     """``graph-transporter evaluate``'s summary.json layout (without the imitation errors)."""
     out: dict = {
-        "controller": "model.chain.chain_action" if bead_colors == "uniform" else "hue_action",
+        "controller": "model.chain.chain_action",
         "seed": seed,
         "chain_links": links,
         "image_size": image_size,
@@ -151,10 +109,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument(
         "--links",
-        default="straight",
+        default=None,
         choices=CHAIN_LINKS,
-        help="how each image's points are joined into a chain (as --policy.chain_links): straight, or "
-        "on_object (links across the table cost more)",
+        help="how each image's points are joined into a chain (as --policy.chain_links): straight, "
+        "on_object (links across the table cost more), or hue (each point's place read from its "
+        "colour; --bead-colors hue only); default: hue with --bead-colors hue, else straight",
     )
     parser.add_argument(
         "--image-size",
@@ -168,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         default="uniform",
         choices=BEAD_COLORS,
         help="uniform: the paper's object, one colour (default); hue: every bead its own hue, read "
-        "back by hue_action (--links is then unused)",
+        "back by --links hue unless --links says otherwise",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
@@ -176,6 +135,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--episodes must be >= 1")
     if args.image_size < 16:
         parser.error("--image-size must be >= 16")
+    if args.links is None:
+        args.links = "hue" if args.bead_colors == "hue" else "straight"
+    if args.links == "hue" and args.bead_colors != "hue":
+        parser.error("--links hue reads the beads' own hues: it needs --bead-colors hue")
     results = {}
     for obj in args.objects:
         env = gym.make(

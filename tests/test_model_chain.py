@@ -278,22 +278,25 @@ def test_the_chain_controller_script_acts_in_table_units_at_any_image_size():
 
 
 def test_the_controller_reads_marked_beads_by_hue_and_solves_a_task_with_them(tmp_path):
-    """``--bead-colors hue``: each point's place along the object comes from its colour, both ends
-    of the rope's hue range included (a red just below hue 1 is the first bead's), the goal is read
-    under the env's best correspondence (a ring turned along itself is where it belongs), and the
-    rule solves a line-to-N task from the images alone."""
+    """``links="hue"`` (the script's default with ``--bead-colors hue``): each point's place along
+    the object comes from its colour, both ends of the rope's hue range included (a red just below
+    hue 1 is the first bead's), the goal is read under the env's best correspondence (a ring turned
+    along itself is where it belongs), the rule solves a line-to-N task from the images alone, and
+    one-colour images are refused with what they need."""
     import colorsys
 
     from conftest import load_script
     from gym_deformable.objects import ROPE_HUE_SPAN
+
+    from lerobot_graph_transporter.model.chain import chain_action, hue_fractions
 
     script = load_script("benchmark_chain_controller")
     image = np.full((4, 4, 3), 0.8)
     for col, hue in enumerate((0.0, 0.4, ROPE_HUE_SPAN, 0.98)):
         image[0, col] = colorsys.hsv_to_rgb(hue, 0.9, 0.9)
     points = np.array([[0.5, 0.5], [0.5, 1.5], [0.5, 2.5], [0.5, 3.5]])
-    assert np.allclose(script.hue_fractions(image, points, closed=False), [0.0, 0.5, 1.0, 0.0], atol=1e-6)
-    assert np.allclose(script.hue_fractions(image, points, closed=True), [0.0, 0.4, ROPE_HUE_SPAN, 0.98])
+    assert np.allclose(hue_fractions(image, points, closed=False), [0.0, 0.5, 1.0, 0.0], atol=1e-6)
+    assert np.allclose(hue_fractions(image, points, closed=True), [0.0, 0.4, ROPE_HUE_SPAN, 0.98])
 
     env = gym.make("gym_deformable/Rope-v0", disable_env_checker=True, bead_colors="hue")
     start = tasks.rope_template("line") + CENTRE
@@ -301,7 +304,7 @@ def test_the_controller_reads_marked_beads_by_hue_and_solves_a_task_with_them(tm
     obs, info = env.reset(seed=0, options={"initial_xy": start, "goal_xy": goal})
     for _ in range(15):
         current, goal_image = obs["pixels"]["top"] / 255.0, obs["pixels"]["goal"] / 255.0
-        pick, place = script.hue_action(current, goal_image, False, 24)
+        pick, place = chain_action(current, goal_image, False, 24, links="hue")
         action = np.concatenate([camera.pixel_to_table(pick), camera.pixel_to_table(place)])
         obs, _, solved, _, info = env.step(action.astype(np.float32))
         if solved:
@@ -316,12 +319,20 @@ def test_the_controller_reads_marked_beads_by_hue_and_solves_a_task_with_them(tm
     obs, info = env.reset(seed=0, options={"initial_xy": circle, "goal_xy": np.roll(circle, 5, axis=0)})
     env.close()
     assert info["is_success"]
-    pick, place = script.hue_action(obs["pixels"]["top"] / 255.0, obs["pixels"]["goal"] / 255.0, True, 32)
+    current, goal_image = obs["pixels"]["top"] / 255.0, obs["pixels"]["goal"] / 255.0
+    pick, place = chain_action(current, goal_image, True, 32, links="hue")
     assert np.linalg.norm(place - pick) * camera.METERS_PER_PIXEL < tasks.BEAD_SPACING
+    env = gym.make("gym_deformable/RopeRing-v0", disable_env_checker=True)  # the paper's one colour
+    obs, _ = env.reset(seed=0)
+    env.close()
+    with pytest.raises(ValueError, match="bead-colors hue"):
+        chain_action(obs["pixels"]["top"] / 255.0, obs["pixels"]["goal"] / 255.0, True, 32, links="hue")
+    with pytest.raises(SystemExit):
+        script.main(["--links", "hue", "--episodes", "1"])
 
     out = tmp_path / "hue.json"
     args = ["--episodes", "1", "--objects", "ring", "--bead-colors", "hue", "--output", str(out)]
     assert script.main([*args, "--no-progress"]) == 0
     payload = json.loads(out.read_text())
-    assert payload["bead_colors"] == "hue" and payload["controller"] == "hue_action"
+    assert payload["bead_colors"] == "hue" and payload["chain_links"] == "hue"
     assert payload["ring"]["n_tasks"] == 1

@@ -257,13 +257,13 @@ def test_test_time_augmentation_averages_views_and_applies_to_a_loaded_policy(tm
         loaded.select_action(batch)
 
 
-def _rendered_batch() -> dict[str, torch.Tensor]:
+def _rendered_batch(bead_colors: str = "uniform") -> dict[str, torch.Tensor]:
     """One rope and one ring observation of the env as a policy batch (real object pixels)."""
     import gymnasium as gym
 
     obs = []
     for task, seed in (("Rope-v0", 5), ("RopeRing-v0", 6)):
-        env = gym.make(f"gym_deformable/{task}", disable_env_checker=True)
+        env = gym.make(f"gym_deformable/{task}", disable_env_checker=True, bead_colors=bead_colors)
         obs.append(env.reset(seed=seed)[0])
         env.close()
 
@@ -378,6 +378,39 @@ def test_chain_links_reach_the_chains_of_every_chain_setting(tmp_path, monkeypat
     loaded.config.chain_links = "geodesic"
     with pytest.raises(ValueError, match="chain_links must be one of"):
         loaded.select_action(batch)
+
+
+def test_hue_links_read_marked_beads_for_every_chain_setting_and_refuse_one_colour(tmp_path):
+    """``chain_links="hue"`` on a model of ``bead_colors="hue"`` images: the place is the pick's
+    target by colour (``HueTransfer``), the pick prior its distance to go, the chain channels a
+    phase shared by a current pixel and the goal pixel it belongs at; one-colour images are refused."""
+    from lerobot_graph_transporter.model.chain import HueTransfer, displacement_map, fraction_maps
+
+    torch.manual_seed(0)
+    loaded = _saved_and_loaded(GraphTransporterPolicy(small_config()), tmp_path)
+    batch = _rendered_batch("hue")
+    loaded.config.place_source, loaded.config.pick_prior, loaded.config.chain_links = "chain", "chain", "hue"
+    action = loaded.select_action(batch)
+    for i, (closed, count) in enumerate(((False, 24), (True, 32))):
+        current, goal = (
+            batch[f"observation.images.{k}"][i].permute(1, 2, 0).numpy() for k in ("top", "goal")
+        )
+        transfer = HueTransfer(current, goal, closed, count)
+        pick_rc = table_to_pixel_index(action[i : i + 1, :2], SIZE, SIZE)[0].numpy()
+        place_rc = table_to_pixel_index(action[i : i + 1, 2:], SIZE, SIZE)[0].numpy()
+        assert (place_rc == np.floor(transfer.place(pick_rc))).all()
+        weight = displacement_map(current, goal, closed, count, links="hue")
+        assert weight[tuple(pick_rc)] > 0 and np.allclose(
+            weight, displacement_map(current, goal, closed, count, transfer)
+        )
+        # a goal that is the current image: every pixel's target is its own bead, and both
+        # images' channels agree pixel by pixel
+        maps = fraction_maps(current, current, closed, count, links="hue")
+        on = np.abs(maps[:2]).sum(axis=0) > 0
+        assert on.sum() > 20 and np.allclose(maps[:2][:, on], maps[2:][:, on])
+        assert np.isclose(HueTransfer(current, current, closed, count).shift, 0.0)
+    with pytest.raises(ValueError, match="bead-colors hue"):
+        loaded.select_action(_rendered_batch())
 
 
 def test_chain_channels_train_and_warm_start_from_a_checkpoint_without_them(tmp_path):

@@ -12,6 +12,8 @@ give the oracle's whole rule (``chain_action``) and a model's input maps (``frac
 A rope lying bunched has strokes closer than its points are spaced, and the shortest chain by
 straight distances then zigzags between them; ``links="on_object"`` makes links that cross the
 table cost more (``link_lengths``), so the chain follows the rope (docs/benchmarks.md section 3).
+Where the beads are each in their own hue (the env's ``bead_colors="hue"``), ``links="hue"`` reads
+a point's place along the object from its colour instead (``HueTransfer``): no chain to guess.
 """
 
 from __future__ import annotations
@@ -21,11 +23,13 @@ import numpy as np
 __all__ = [
     "CHAIN_LINKS",
     "ChainTransfer",
+    "HueTransfer",
     "chain_action",
     "chain_order",
     "chain_place",
     "displacement_map",
     "fraction_maps",
+    "hue_fractions",
     "image_transfer",
     "link_lengths",
     "object_mask",
@@ -257,9 +261,96 @@ def object_points(image: np.ndarray, count: int, mask: np.ndarray | None = None)
     return pixels[chosen]
 
 
-CHAIN_LINKS = ("straight", "on_object")
-"""How an image's points are joined into a chain: by straight distances, or by ``link_lengths``
-over the object's mask (links across the table cost more)."""
+CHAIN_LINKS = ("straight", "on_object", "hue")
+"""How an image's points are joined into a chain: by straight distances, by ``link_lengths``
+over the object's mask (links across the table cost more), or by each point's own colour
+(``HueTransfer``, for images of ``bead_colors="hue"`` beads, where no chain needs guessing)."""
+
+MIN_HUE_SPREAD: float = 0.05
+"""Below this standard deviation of the hue fractions over an image's object points, the beads are
+one colour and ``links="hue"`` has nothing to read (a model trained on one-colour data)."""
+
+
+def hue_fractions(image: np.ndarray, points: np.ndarray, closed: bool) -> np.ndarray:
+    """Where along the object (0 to 1) each ``(row, col)`` point of a ``bead_colors="hue"`` image
+    lies: its pixel's hue through the env's own inverse of its colouring (``hue_fraction``). Hue
+    is kept under the scene's shading and the grey edges, so one pixel is enough."""
+    from gym_deformable.objects import hue_fraction
+    from matplotlib.colors import rgb_to_hsv
+
+    rows, cols = np.clip(np.floor(points).astype(int), 0, np.array(image.shape[:2]) - 1).T
+    return hue_fraction(rgb_to_hsv(np.clip(image[rows, cols], 0.0, 1.0))[:, 0], closed)
+
+
+class HueTransfer:
+    """``ChainTransfer``'s interface for images whose beads are each in their own hue: a point's
+    place along the object is read from its colour, not from a chain through the points, so beads
+    where strokes touch (the rope's N, a random ring's narrow tips) keep their identity.
+
+    A target is the mean of the three goal-image points nearest in place along the object, under
+    the reading of the goal (the rope either way round, the ring also turned along itself by any
+    whole bead) whose targets lie closest to the current points: the env's best correspondence, as
+    ``ChainTransfer`` takes it. The current image's ``points`` are ``count`` object points, the
+    goal's twice as many, so a target falls between beads no more often than a pick does."""
+
+    def __init__(self, current: np.ndarray, goal: np.ndarray, closed: bool, count: int) -> None:
+        self.closed = closed
+        self.image, self.goal_image = current, goal
+        self.points = object_points(current, count)
+        self.goal_points = object_points(goal, 2 * count)
+        if len(self.points) < 3 or len(self.goal_points) < 3:
+            raise ValueError("HueTransfer needs at least 3 object pixels in each image")
+        here = hue_fractions(current, self.points, closed)
+        self.goal_fractions = hue_fractions(goal, self.goal_points, closed)
+        if min(float(here.std()), float(self.goal_fractions.std())) < MIN_HUE_SPREAD:
+            raise ValueError(
+                "chain_links='hue' reads each bead's place along the object from its colour, but these "
+                "images show the object in one colour; it needs data and envs with beads in their own "
+                "hue (graph-transporter generate --bead-colors hue, lerobot-eval --env.bead_colors=hue)"
+            )
+        shifts = np.arange(count) / count if closed else np.zeros(1)
+        best = np.inf
+        for sign in (1.0, -1.0):
+            for shift in shifts:
+                self.sign, self.shift = sign, float(shift)
+                error = float(np.linalg.norm(self._targets(here) - self.points, axis=1).mean())
+                if error < best - 1e-12:
+                    best, reading = error, (sign, float(shift))
+        self.sign, self.shift = reading
+        self.alignment_error = best
+
+    def _targets(self, fractions: np.ndarray) -> np.ndarray:
+        if self.closed:
+            wanted = (self.sign * fractions + self.shift) % 1.0
+        else:
+            wanted = fractions if self.sign > 0 else 1.0 - fractions
+        apart = np.abs(self.goal_fractions[None] - wanted[:, None])
+        if self.closed:
+            apart = np.minimum(apart, 1.0 - apart)
+        return self.goal_points[np.argsort(apart, axis=1, kind="stable")[:, :3]].mean(axis=1)
+
+    def fraction(self, point: np.ndarray) -> float:
+        """Place along the object (0 to 1) of the current image's pixel at ``point``."""
+        return float(hue_fractions(self.image, np.asarray(point, dtype=np.float64)[None], self.closed)[0])
+
+    def targets(self, points: np.ndarray) -> np.ndarray:
+        """Goal position of each of ``(N, 2)`` current-image points, from their pixels' colours."""
+        return self._targets(hue_fractions(self.image, np.asarray(points, dtype=np.float64), self.closed))
+
+    def __call__(self, point: np.ndarray) -> np.ndarray:
+        return self.targets(np.asarray(point, dtype=np.float64)[None])[0]
+
+    def place(self, pick_rc: np.ndarray) -> np.ndarray:
+        """Place pixel (float row, col) of a pick pixel (integer row, col), as ``ChainTransfer``'s."""
+        return self(np.asarray(pick_rc, dtype=np.float64) + 0.5)
+
+    def goal_fraction(self, points: np.ndarray) -> np.ndarray:
+        """The goal image's ``(N, 2)`` points' places along the object, in the current image's
+        reading (a current point and the goal point it belongs at share one)."""
+        fractions = hue_fractions(self.goal_image, np.asarray(points, dtype=np.float64), self.closed)
+        if self.closed:
+            return (self.sign * (fractions - self.shift)) % 1.0
+        return fractions if self.sign > 0 else 1.0 - fractions
 
 
 def image_transfer(
@@ -269,13 +360,18 @@ def image_transfer(
     count: int,
     starts: int | None = None,
     links: str = "straight",
-) -> ChainTransfer | None:
+) -> ChainTransfer | HueTransfer | None:
     """``ChainTransfer`` over the ``object_points`` of a current and a goal image (smoothed), in
-    pixel (row, col) units, the points joined as ``links`` says (``CHAIN_LINKS``), or None when
-    either image shows fewer than 3 object pixels."""
+    pixel (row, col) units, the points joined as ``links`` says (``CHAIN_LINKS``; ``"hue"``: a
+    ``HueTransfer``, which raises ValueError on one-colour images), or None when either image
+    shows fewer than 3 object pixels."""
     if links not in CHAIN_LINKS:
         raise ValueError(f"links must be one of {CHAIN_LINKS}, got {links!r}")
     mask_current, mask_goal = object_mask(current), object_mask(goal)
+    if links == "hue":
+        if mask_current.sum() < 3 or mask_goal.sum() < 3:
+            return None
+        return HueTransfer(current, goal, closed, count)
     points_current = object_points(current, count, mask_current)
     points_goal = object_points(goal, count, mask_goal)
     if len(points_current) < 3 or len(points_goal) < 3:
@@ -320,7 +416,7 @@ def displacement_map(
     goal: np.ndarray,
     closed: bool,
     count: int,
-    transfer: ChainTransfer | None = None,
+    transfer: ChainTransfer | HueTransfer | None = None,
     links: str = "straight",
 ) -> np.ndarray | None:
     """``(H, W)`` map of how far (in pixels) each object pixel of the current image is from its
@@ -375,13 +471,16 @@ def fraction_maps(
     if transfer is None:
         return maps
     scale = 2 * np.pi if closed else np.pi
-    for channel, image, chain, shift in (
-        (0, current, transfer.current, 0.0),
-        (2, goal, transfer.goal, -transfer.shift),
-    ):
+    for channel, image in ((0, current), (2, goal)):
         pixels = object_pixels(image)
-        fraction = _fractions(chain, closed, pixels + 0.5)
-        phase = scale * ((fraction + shift) % 1.0 if closed else fraction)
+        if isinstance(transfer, HueTransfer):
+            centres = pixels + 0.5
+            fraction = transfer.goal_fraction(centres) if channel else hue_fractions(image, centres, closed)
+        else:
+            chain, shift = (transfer.goal, -transfer.shift) if channel else (transfer.current, 0.0)
+            fraction = _fractions(chain, closed, pixels + 0.5)
+            fraction = (fraction + shift) % 1.0 if closed else fraction
+        phase = scale * fraction
         maps[channel, pixels[:, 0], pixels[:, 1]] = np.cos(phase)
         maps[channel + 1, pixels[:, 0], pixels[:, 1]] = np.sin(phase)
     return maps
