@@ -291,13 +291,22 @@ class HueTransfer:
     the reading of the goal (the rope either way round, the ring also turned along itself by any
     whole bead) whose targets lie closest to the current points: the env's best correspondence, as
     ``ChainTransfer`` takes it. The current image's ``points`` are ``count`` object points, the
-    goal's twice as many, so a target falls between beads no more often than a pick does."""
+    goal's twice as many, so a target falls between beads no more often than a pick does.
+    ``masks``: the two images' ``object_mask``, if already made."""
 
-    def __init__(self, current: np.ndarray, goal: np.ndarray, closed: bool, count: int) -> None:
+    def __init__(
+        self,
+        current: np.ndarray,
+        goal: np.ndarray,
+        closed: bool,
+        count: int,
+        masks: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> None:
         self.closed = closed
         self.image, self.goal_image = current, goal
-        self.points = object_points(current, count)
-        self.goal_points = object_points(goal, 2 * count)
+        mask_current, mask_goal = masks if masks is not None else (None, None)
+        self.points = object_points(current, count, mask_current)
+        self.goal_points = object_points(goal, 2 * count, mask_goal)
         if len(self.points) < 3 or len(self.goal_points) < 3:
             raise ValueError("HueTransfer needs at least 3 object pixels in each image")
         here = hue_fractions(current, self.points, closed)
@@ -312,18 +321,16 @@ class HueTransfer:
         best = np.inf
         for sign in (1.0, -1.0):
             for shift in shifts:
-                self.sign, self.shift = sign, float(shift)
-                error = float(np.linalg.norm(self._targets(here) - self.points, axis=1).mean())
+                error = float(np.linalg.norm(self._targets(here, sign, shift) - self.points, axis=1).mean())
                 if error < best - 1e-12:
-                    best, reading = error, (sign, float(shift))
-        self.sign, self.shift = reading
+                    best, self.sign, self.shift = error, sign, float(shift)
         self.alignment_error = best
 
-    def _targets(self, fractions: np.ndarray) -> np.ndarray:
+    def _targets(self, fractions: np.ndarray, sign: float, shift: float) -> np.ndarray:
         if self.closed:
-            wanted = (self.sign * fractions + self.shift) % 1.0
+            wanted = (sign * fractions + shift) % 1.0
         else:
-            wanted = fractions if self.sign > 0 else 1.0 - fractions
+            wanted = fractions if sign > 0 else 1.0 - fractions
         apart = np.abs(self.goal_fractions[None] - wanted[:, None])
         if self.closed:
             apart = np.minimum(apart, 1.0 - apart)
@@ -335,7 +342,8 @@ class HueTransfer:
 
     def targets(self, points: np.ndarray) -> np.ndarray:
         """Goal position of each of ``(N, 2)`` current-image points, from their pixels' colours."""
-        return self._targets(hue_fractions(self.image, np.asarray(points, dtype=np.float64), self.closed))
+        fractions = hue_fractions(self.image, np.asarray(points, dtype=np.float64), self.closed)
+        return self._targets(fractions, self.sign, self.shift)
 
     def __call__(self, point: np.ndarray) -> np.ndarray:
         return self.targets(np.asarray(point, dtype=np.float64)[None])[0]
@@ -371,7 +379,7 @@ def image_transfer(
     if links == "hue":
         if mask_current.sum() < 3 or mask_goal.sum() < 3:
             return None
-        return HueTransfer(current, goal, closed, count)
+        return HueTransfer(current, goal, closed, count, (mask_current, mask_goal))
     points_current = object_points(current, count, mask_current)
     points_goal = object_points(goal, count, mask_goal)
     if len(points_current) < 3 or len(points_goal) < 3:
