@@ -37,6 +37,17 @@ def test_console_script_and_readme_commands():
     assert "scripts/bootstrap.sh test" in (ROOT / ".ci" / "run").read_text()
 
 
+def test_declared_license_ships_its_text():
+    """The SPDX expression names Apache-2.0, so the files the wheel carries must hold that text."""
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    assert project["license"] == "Apache-2.0"
+    assert project["license-files"], "license-files lists no file"
+    for name in project["license-files"]:
+        text = (ROOT / name).read_text()
+        assert "Apache License" in text and "Version 2.0, January 2004" in text, name
+        assert "END OF TERMS AND CONDITIONS" in text, name
+
+
 def test_cli_help_lists_every_command(capsys):
     import pytest
 
