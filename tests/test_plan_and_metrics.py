@@ -14,6 +14,7 @@ from lerobot_graph_transporter.evaluation.lerobot_runs import learning_curve, su
 from lerobot_graph_transporter.evaluation.metrics import (
     imitation_error,
     mcnemar_exact_p,
+    paired_error_difference,
     paired_success,
     wilson_interval,
 )
@@ -161,6 +162,37 @@ def test_paired_success_counts_only_the_discordant_tasks():
     assert pair["p_value"] == pytest.approx(mcnemar_exact_p(2, 1))
     with pytest.raises(ValueError):
         paired_success(a, b[:-1])
+
+
+def test_paired_error_difference_tests_episodes_not_frames():
+    rng = np.random.default_rng(1)
+    episodes = np.repeat(np.arange(20), 5)  # 20 episodes of 5 frames
+    b = rng.uniform(0.02, 0.08, size=episodes.size)
+    # the same errors: no difference, nothing to reject
+    same = paired_error_difference(b, b, episodes, resamples=2000)
+    assert same["difference"] == 0 and same["p_value"] == 1.0
+    assert (same["n_frames"], same["n_groups"]) == (100, 20)
+    # a run 0.01 closer on every frame: the whole interval below zero, a small p
+    better = paired_error_difference(b - 0.01, b, episodes, resamples=2000)
+    assert better["difference"] == pytest.approx(-0.01)
+    assert better["ci95_high"] < 0 and better["p_value"] < 0.01
+    assert better["mean_a"] == pytest.approx(b.mean() - 0.01) and better["mean_b"] == pytest.approx(b.mean())
+    # the same mean difference from one episode alone: its 5 frames are one unit, so no evidence
+    lucky = b.copy()
+    lucky[episodes == 3] -= 0.2
+    one = paired_error_difference(lucky, b, episodes, resamples=2000)
+    assert one["difference"] == pytest.approx(-0.01)
+    assert one["p_value"] > 0.5 and one["ci95_high"] == pytest.approx(0.0)
+    # reproducible from its seed
+    assert paired_error_difference(lucky, b, episodes, resamples=500, seed=3) == paired_error_difference(
+        lucky, b, episodes, resamples=500, seed=3
+    )
+    with pytest.raises(ValueError, match="one length"):
+        paired_error_difference(b, b[:-1], episodes)
+    with pytest.raises(ValueError, match="two groups"):
+        paired_error_difference(b, b, np.zeros_like(episodes))
+    with pytest.raises(ValueError, match="resamples"):
+        paired_error_difference(b, b, episodes, resamples=0)
 
 
 def _fake_results():

@@ -34,8 +34,11 @@ def load_policy(path: str | Path, device: str = "cpu", overrides: InferenceOverr
     return policy, preprocessor, postprocessor
 
 
+FRAME_FIELDS = ("pick", "place", "episode", "shape")
+
+
 @torch.no_grad()
-def evaluate_imitation(
+def frame_errors(
     policy_path: str | Path,
     root: str | Path,
     repo_id: str,
@@ -44,10 +47,10 @@ def evaluate_imitation(
     device: str = "cpu",
     progress: bool = True,
     overrides: InferenceOverrides | None = None,
-) -> dict[str, dict]:
-    """``{object: {"e_pick", "e_place", "n_frames", "by_shape": {shape: {"e_pick", "e_place",
-    "n_frames"}}}}`` over every frame of the split, and over the frames of each goal shape (where
-    a model fails is mostly which goals, docs/benchmarks.md section 3)."""
+) -> dict[str, dict[str, list]]:
+    """``{object: {"pick", "place", "episode", "shape"}}``: each frame's errors, its episode and
+    goal shape, in the dataset's frame order, so that two checkpoints can be paired frame by frame
+    (and resampled by episode, whose frames are not independent)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm.auto import tqdm
 
@@ -59,11 +62,9 @@ def evaluate_imitation(
     policy, preprocessor, _ = load_policy(policy_path, device, overrides)
     dataset = LeRobotDataset(repo_id, root=root, episodes=sorted(episode_object), video_backend=VIDEO_BACKEND)
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
-    whole: dict[str, dict[str, list]] = {}
-    parts: dict[tuple[str, str], dict[str, list]] = {}
+    frames: dict[str, dict[str, list]] = {}
     for batch in tqdm(loader, desc=f"imitation error ({split})", disable=not progress):
-        objects = [episode_object[int(i)] for i in batch["episode_index"]]
-        shapes = [episode_shape[int(i)] for i in batch["episode_index"]]
+        episodes = [int(i) for i in batch["episode_index"]]
         oracle = batch["action"].numpy()
         inputs = preprocessor(dict(batch))
         predicted = policy.select_action(inputs).cpu().numpy()
@@ -80,24 +81,41 @@ def evaluate_imitation(
             height,
             width,
         )
-        for obj, shape, ep, el in zip(objects, shapes, e_pick, e_place, strict=True):
-            for frames in (whole.setdefault(obj, {"pick": [], "place": []}),
-                           parts.setdefault((obj, shape), {"pick": [], "place": []})):
-                frames["pick"].append(ep)
-                frames["place"].append(el)
+        for ep, pick, place in zip(episodes, e_pick, e_place, strict=True):
+            mine = frames.setdefault(episode_object[ep], {k: [] for k in FRAME_FIELDS})
+            mine["pick"].append(float(pick))
+            mine["place"].append(float(place))
+            mine["episode"].append(ep)
+            mine["shape"].append(episode_shape[ep])
+    return frames
 
-    def mean(frames: dict[str, list]) -> dict:
+
+def evaluate_imitation(*args, **kwargs) -> dict[str, dict]:
+    """``{object: {"e_pick", "e_place", "n_frames", "by_shape": {shape: {"e_pick", "e_place",
+    "n_frames"}}}}`` over every frame of the split, and over the frames of each goal shape (where
+    a model fails is mostly which goals, docs/benchmarks.md section 3). Arguments: those of
+    :func:`frame_errors`."""
+    return imitation_means(frame_errors(*args, **kwargs))
+
+
+def imitation_means(per_frame: dict[str, dict[str, list]]) -> dict[str, dict]:
+    """:func:`evaluate_imitation`'s figures from :func:`frame_errors`' frames."""
+
+    def mean(frames: dict[str, list], keep: list[bool]) -> dict:
         return {
-            "e_pick": float(np.mean(frames["pick"])),
-            "e_place": float(np.mean(frames["place"])),
-            "n_frames": len(frames["pick"]),
+            "e_pick": float(np.mean([e for e, k in zip(frames["pick"], keep, strict=True) if k])),
+            "e_place": float(np.mean([e for e, k in zip(frames["place"], keep, strict=True) if k])),
+            "n_frames": int(sum(keep)),
         }
 
     out = {}
-    for obj, frames in whole.items():
+    for obj, frames in per_frame.items():
         order = goal_shapes_for(obj == "ring")  # the env's order of the object's shapes
-        mine = sorted((shape for o, shape in parts if o == obj), key=order.index)
-        out[obj] = {**mean(frames), "by_shape": {shape: mean(parts[obj, shape]) for shape in mine}}
+        mine = sorted(set(frames["shape"]), key=order.index)
+        out[obj] = {
+            **mean(frames, [True] * len(frames["pick"])),
+            "by_shape": {shape: mean(frames, [s == shape for s in frames["shape"]]) for shape in mine},
+        }
     return out
 
 

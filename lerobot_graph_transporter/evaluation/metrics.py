@@ -1,5 +1,6 @@
 """The paper's metrics: imitation error (its equations 1 and 2), success-rate intervals, and
-comparisons of two models' successes (paired on the same held-out tasks, or unpaired)."""
+comparisons of two models' successes (paired on the same held-out tasks, or unpaired) and of their
+imitation errors (paired on the same frames)."""
 
 from __future__ import annotations
 
@@ -85,6 +86,51 @@ def paired_success(a: Sequence[bool], b: Sequence[bool]) -> dict[str, float]:
         "only_a": only_a,
         "only_b": only_b,
         "p_value": mcnemar_exact_p(only_a, only_b),
+    }
+
+
+def paired_error_difference(
+    a: Sequence[float],
+    b: Sequence[float],
+    groups: Sequence[int],
+    resamples: int = 10_000,
+    seed: int = 0,
+) -> dict[str, float]:
+    """Mean of ``a`` minus mean of ``b`` over the same frames, with a 95 % interval and a
+    two-sided p-value that treat each group (an episode) as one unit.
+
+    Why by episode: the frames of one demonstration share its object and goal, so a frame-level
+    test would count one hard episode many times. The interval is a bootstrap over episodes; the
+    p-value flips the sign of each episode's summed difference at random (under "no difference"
+    either model's errors could be the other's)."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    groups = np.asarray(groups)
+    if not (a.ndim == 1 and a.shape == b.shape == groups.shape):
+        raise ValueError(f"expected three 1-D sequences of one length: {a.shape} {b.shape} {groups.shape}")
+    if resamples < 1:
+        raise ValueError(f"resamples must be >= 1, got {resamples}")
+    _, index = np.unique(groups, return_inverse=True)
+    n_groups = int(index.max()) + 1 if len(index) else 0
+    if n_groups < 2:
+        raise ValueError(f"need frames from at least two groups (episodes), got {n_groups}")
+    sums = np.bincount(index, weights=a - b, minlength=n_groups)
+    counts = np.bincount(index, minlength=n_groups).astype(np.float64)
+    observed = sums.sum() / counts.sum()
+    rng = np.random.default_rng(seed)
+    picks = rng.integers(0, n_groups, size=(resamples, n_groups))
+    boot = sums[picks].sum(axis=1) / counts[picks].sum(axis=1)
+    signs = rng.choice((-1.0, 1.0), size=(resamples, n_groups))
+    flipped = np.abs((signs * sums).sum(axis=1) / counts.sum())
+    low, high = np.quantile(boot, [0.025, 0.975])
+    return {
+        "mean_a": float(a.mean()),
+        "mean_b": float(b.mean()),
+        "difference": float(observed),
+        "ci95_low": float(low),
+        "ci95_high": float(high),
+        "p_value": float((np.sum(flipped >= abs(observed) - 1e-15) + 1) / (resamples + 1)),
+        "n_frames": len(a),
+        "n_groups": n_groups,
     }
 
 

@@ -1,0 +1,103 @@
+"""scripts/compare_imitation.py: checkpoints' imitation errors paired frame by frame, by episode."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import TINY_REPO_ID, load_script
+
+
+def _script():
+    return load_script("compare_imitation")
+
+
+def _errors(pick: list[float], place: list[float], episodes: list[int]) -> dict:
+    return {"pick": pick, "place": place, "episode": episodes, "shape": ["line"] * len(pick)}
+
+
+def test_each_run_is_paired_with_the_first_on_every_object_and_error():
+    episodes = [0, 0, 1, 1, 2, 2]
+    reference = {"rope": _errors([0.05] * 6, [0.06] * 6, episodes)}
+    closer = {"rope": _errors([0.04] * 6, [0.06] * 6, episodes)}
+    rows = _script().pair_runs({"base": reference, "graph": closer}, resamples=200, seed=0)
+    assert [(r["run"], r["reference"], r["object"], r["error"]) for r in rows] == [
+        ("graph", "base", "rope", "e_pick"),
+        ("graph", "base", "rope", "e_place"),
+    ]
+    assert rows[0]["difference"] == pytest.approx(-0.01) and rows[1]["difference"] == 0
+    assert rows[0]["n_groups"] == 3
+    other_frames = {"rope": _errors([0.04] * 6, [0.06] * 6, [0, 0, 1, 1, 3, 3])}
+    with pytest.raises(ValueError, match="other frames"):
+        _script().pair_runs({"base": reference, "graph": other_frames}, resamples=10, seed=0)
+
+
+def test_frame_errors_give_back_evaluate_imitations_means(trained, tiny_dataset):
+    from lerobot_graph_transporter.evaluation.imitation import evaluate_imitation, frame_errors
+
+    ckpt = trained / "checkpoints" / "last" / "pretrained_model"
+    frames = frame_errors(ckpt, tiny_dataset, TINY_REPO_ID, "test", progress=False)
+    means = evaluate_imitation(ckpt, tiny_dataset, TINY_REPO_ID, "test", progress=False)
+    assert set(frames) == set(means)
+    for obj, f in frames.items():
+        assert {len(f[k]) for k in ("pick", "place", "episode", "shape")} == {means[obj]["n_frames"]}
+        assert np.mean(f["pick"]) == pytest.approx(means[obj]["e_pick"])
+        assert np.mean(f["place"]) == pytest.approx(means[obj]["e_place"])
+        for shape, part in means[obj]["by_shape"].items():
+            mine = [e for e, s in zip(f["pick"], f["shape"], strict=True) if s == shape]
+            assert np.mean(mine) == pytest.approx(part["e_pick"]) and len(mine) == part["n_frames"]
+
+
+def test_main_measures_every_run_on_one_split_and_prints_each_pair(tmp_path, monkeypatch, capsys):
+    script = _script()
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+    episodes = [4, 4, 5, 5, 6, 6, 7]
+    made = {"a": 0.05, "b": 0.03}  # run b is 0.02 closer on every frame's pick
+    calls = []
+
+    def fake_frame_errors(path, root, repo_id, split, device, overrides):
+        calls.append((path.name, split, overrides))
+        e = made[path.name]
+        return {obj: _errors([e] * 7, [0.06] * 7, episodes) for obj in ("rope", "ring")}
+
+    monkeypatch.setattr(script, "frame_errors", fake_frame_errors)
+    out = tmp_path / "pairs.json"
+    assert script.main([f"a={tmp_path / 'a'}", f"b={tmp_path / 'b'}", f"--dataset.root={tmp_path}",
+                        "--dataset.repo_id=x/y", "--split=val", "--settings=b:place_source=chain",
+                        "--resamples=200", f"--output={out}"]) == 0
+    assert [(name, split) for name, split, _ in calls] == [("a", "val"), ("b", "val")]
+    assert calls[0][2] is None and calls[1][2].place_source == "chain"
+    rows, printed = json.loads(out.read_text())["rows"], capsys.readouterr().out
+    assert [(r["object"], r["error"]) for r in rows] == [
+        ("rope", "e_pick"), ("rope", "e_place"), ("ring", "e_pick"), ("ring", "e_place")
+    ]
+    for r in rows:
+        expected = -0.02 if r["error"] == "e_pick" else 0.0
+        assert r["difference"] == pytest.approx(expected) and (r["n_frames"], r["n_groups"]) == (7, 4)
+        means = f"b {r['mean_a']:.4f} | a {r['mean_b']:.4f}"
+        assert f"| {r['object']} | {r['error']} | {means} | {expected:+.4f} " in printed
+
+
+def test_bad_runs_and_settings_are_refused_with_a_reason(tmp_path, capsys):
+    main = _script().main
+    flags = [f"--dataset.root={tmp_path}", "--dataset.repo_id=x/y"]
+    with pytest.raises(SystemExit):
+        main([*flags, f"a={tmp_path}"])  # one run
+    assert "at least two runs" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*flags, f"a={tmp_path}", f"a={tmp_path}"])  # one label twice
+    assert "its own label" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*flags, f"a={tmp_path / 'missing'}", f"b={tmp_path}"])
+    assert "is not a checkpoint folder" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*flags, f"a={tmp_path}", f"b={tmp_path}", "--settings=c:place_source=chain"])
+    assert "runs not given" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*flags, f"a={tmp_path}", f"b={tmp_path}", "--settings=a:colour=red"])
+    assert "unknown inference setting" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*flags, f"a={tmp_path}", f"b={tmp_path}", "--resamples=0"])
+    assert "--resamples must be >= 1" in capsys.readouterr().err
