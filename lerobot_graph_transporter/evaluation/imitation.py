@@ -101,20 +101,17 @@ def evaluate_imitation(*args, **kwargs) -> dict[str, dict]:
 def imitation_means(per_frame: dict[str, dict[str, list]]) -> dict[str, dict]:
     """:func:`evaluate_imitation`'s figures from :func:`frame_errors`' frames."""
 
-    def mean(frames: dict[str, list], keep: list[bool]) -> dict:
-        return {
-            "e_pick": float(np.mean([e for e, k in zip(frames["pick"], keep, strict=True) if k])),
-            "e_place": float(np.mean([e for e, k in zip(frames["place"], keep, strict=True) if k])),
-            "n_frames": int(sum(keep)),
-        }
+    def mean(pick: np.ndarray, place: np.ndarray) -> dict:
+        return {"e_pick": float(pick.mean()), "e_place": float(place.mean()), "n_frames": len(pick)}
 
     out = {}
     for obj, frames in per_frame.items():
+        pick, place, shapes = (np.asarray(frames[k]) for k in ("pick", "place", "shape"))
         order = goal_shapes_for(obj == "ring")  # the env's order of the object's shapes
         mine = sorted(set(frames["shape"]), key=order.index)
         out[obj] = {
-            **mean(frames, [True] * len(frames["pick"])),
-            "by_shape": {shape: mean(frames, [s == shape for s in frames["shape"]]) for shape in mine},
+            **mean(pick, place),
+            "by_shape": {shape: mean(pick[shapes == shape], place[shapes == shape]) for shape in mine},
         }
     return out
 

@@ -109,8 +109,8 @@ def paired_error_difference(
         raise ValueError(f"expected three 1-D sequences of one length: {a.shape} {b.shape} {groups.shape}")
     if resamples < 1:
         raise ValueError(f"resamples must be >= 1, got {resamples}")
-    _, index = np.unique(groups, return_inverse=True)
-    n_groups = int(index.max()) + 1 if len(index) else 0
+    labels, index = np.unique(groups, return_inverse=True)
+    n_groups = len(labels)
     if n_groups < 2:
         raise ValueError(f"need frames from at least two groups (episodes), got {n_groups}")
     sums = np.bincount(index, weights=a - b, minlength=n_groups)
