@@ -25,7 +25,7 @@ import json
 from pathlib import Path
 
 from lerobot_graph_transporter.evaluation.imitation import frame_errors
-from lerobot_graph_transporter.evaluation.metrics import paired_error_difference
+from lerobot_graph_transporter.evaluation.metrics import paired_errors
 from lerobot_graph_transporter.inference_overrides import InferenceOverrides
 
 
@@ -54,14 +54,13 @@ def pair_runs(errors: dict[str, dict], resamples: int, seed: int) -> list[dict]:
     (reference, ref_errors), *others = errors.items()
     rows = []
     for label, run_errors in others:
-        for obj, ref in ref_errors.items():
-            mine = run_errors[obj]
-            if mine["episode"] != ref["episode"]:
-                raise ValueError(f"{label} and {reference} were measured on other frames of {obj}")
-            for error in ("pick", "place"):
-                test = paired_error_difference(mine[error], ref[error], ref["episode"], resamples, seed)
-                rows.append({"run": label, "reference": reference, "object": obj, "error": f"e_{error}",
-                             **test})
+        if missing := sorted(set(ref_errors) - set(run_errors)):
+            raise ValueError(f"{label} has no frames of {missing}, which {reference} has")
+        if single := sorted(obj for obj, ref in ref_errors.items() if len(set(ref["episode"])) < 2):
+            raise ValueError(f"need frames from at least two episodes of {single} to test by episode")
+        for obj, tests in paired_errors(run_errors, ref_errors, resamples, seed).items():
+            rows += [{"run": label, "reference": reference, "object": obj, "error": error, **test}
+                     for error, test in tests.items()]
     return rows
 
 

@@ -31,6 +31,36 @@ def test_each_run_is_paired_with_the_first_on_every_object_and_error():
     other_frames = {"rope": _errors([0.04] * 6, [0.06] * 6, [0, 0, 1, 1, 3, 3])}
     with pytest.raises(ValueError, match="other frames"):
         _script().pair_runs({"base": reference, "graph": other_frames}, resamples=10, seed=0)
+    with pytest.raises(ValueError, match=r"no frames of \['rope'\]"):
+        _script().pair_runs({"base": reference, "graph": {}}, resamples=10, seed=0)
+    one_episode = {"rope": _errors([0.05] * 2, [0.06] * 2, [7, 7])}
+    with pytest.raises(ValueError, match="at least two episodes of"):
+        _script().pair_runs({"base": one_episode, "graph": one_episode}, resamples=10, seed=0)
+
+
+def test_imitation_caches_keep_every_frames_errors_and_measure_again_for_them(tmp_path, monkeypatch):
+    from lerobot_graph_transporter.evaluation import checkpoint
+
+    measured = []
+
+    def fake_frame_errors(ckpt, root, repo_id, split, **kwargs):
+        measured.append(split)
+        return {"rope": _errors([0.1, 0.3], [0.2, 0.2], [0, 1])}
+
+    monkeypatch.setattr(checkpoint, "frame_errors", fake_frame_errors)
+    cache = tmp_path / "imitation" / "baseline.json"
+    where = (tmp_path / "ckpt", tmp_path / "data", "local/x", cache)
+    errors = checkpoint.imitation_errors(*where, progress=False)
+    assert errors["rope"]["e_pick"] == pytest.approx(0.2) and errors["rope"]["n_frames"] == 2
+    assert checkpoint.recorded_frames(cache) == fake_frame_errors(None, None, None, "test")
+    measured.clear()
+    checkpoint.frames_record(cache).unlink()  # a cache from before the frames were kept
+    assert checkpoint.imitation_errors(*where) == errors
+    assert measured == [] and checkpoint.recorded_frames(cache) is None  # reused as it is
+    checkpoint.imitation_errors(*where, frames=True)
+    assert measured == ["test"] and checkpoint.recorded_frames(cache)["rope"]["episode"] == [0, 1]
+    checkpoint.imitation_errors(*where, frames=True)
+    assert measured == ["test"]  # kept now: reused
 
 
 def test_frame_errors_give_back_evaluate_imitations_means(trained, tiny_dataset):

@@ -401,6 +401,13 @@ def test_evaluate_with_other_inference_masks_keeps_its_own_measurements(trained,
     assert "'pick_prior': 'chain'" in log and "'chain_links': 'on_object'" in log
 
 
+def _fake_imitation_means(monkeypatch, checkpoint_module, fake) -> None:
+    """``imitation_errors`` measuring ``fake``'s means (its arguments: ``frame_errors``'), kept as
+    they are: the tests using it are about caching and threads, not the per-frame errors."""
+    monkeypatch.setattr(checkpoint_module, "frame_errors", fake)
+    monkeypatch.setattr(checkpoint_module, "imitation_means", lambda means: means)
+
+
 def _checkpoint_files(folder: Path) -> Path:
     """The two files evaluate checks for before it starts (the measurements are faked)."""
     folder.mkdir(parents=True)
@@ -448,7 +455,7 @@ def test_evaluate_caps_the_threads_of_both_measurements(tmp_path, monkeypatch, c
         seen.setdefault("lerobot-eval", []).append(threads)
         _fake_eval_info(cmd)
 
-    monkeypatch.setattr(checkpoint_module, "evaluate_imitation", fake_imitation)
+    _fake_imitation_means(monkeypatch, checkpoint_module, fake_imitation)
     monkeypatch.setattr(lerobot_runs, "_run_logged", fake_run_logged)
     before = torch.get_num_threads()
     ckpt = _checkpoint_files(tmp_path / "ckpt")
@@ -493,7 +500,7 @@ def test_evaluate_without_imitation_measures_success_alone(tmp_path, monkeypatch
         assert label == out.name  # the echoed lines say which object, not the long folder pair
 
     evaluated = []
-    monkeypatch.setattr(checkpoint_module, "evaluate_imitation", fake_imitation)
+    _fake_imitation_means(monkeypatch, checkpoint_module, fake_imitation)
     monkeypatch.setattr(lerobot_runs, "_run_logged", fake_run_logged)
     args = ["evaluate", f"--policy.path={tmp_path / 'ckpt'}", f"--output-dir={tmp_path}", "--eval-episodes=2"]
     assert cli_main([*args, "--no-imitation"]) == 2  # no checkpoint: refused before lerobot-eval
@@ -645,7 +652,7 @@ def test_evaluate_never_reads_one_datasets_imitation_error_as_anothers(tmp_path,
         measured.append(Path(root))
         return {"rope": {"e_pick": 0.1 * len(measured), "e_place": 0.2}}
 
-    monkeypatch.setattr(checkpoint, "evaluate_imitation", fake_measure)
+    _fake_imitation_means(monkeypatch, checkpoint, fake_measure)
     ckpt = _checkpoint_files(tmp_path / "ckpt")
     first = _fake_dataset(tmp_path / "first", [11, 12])
     out = tmp_path / "out"
@@ -813,7 +820,7 @@ def test_evaluate_goal_shapes_measures_the_imitation_error_on_those_shapes_frame
     def fake_run_logged(cmd, log_path, echo, threads=None, label="", progress=None):
         _fake_eval_info(cmd)
 
-    monkeypatch.setattr(checkpoint_module, "evaluate_imitation", fake_imitation)
+    _fake_imitation_means(monkeypatch, checkpoint_module, fake_imitation)
     monkeypatch.setattr(lerobot_runs, "_run_logged", fake_run_logged)
     ckpt = _checkpoint_files(tmp_path / "ckpt")
     # a cache written before errors per shape existed

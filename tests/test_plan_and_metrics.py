@@ -303,6 +303,54 @@ def test_results_markdown_pairs_models_task_by_task():
     assert "| Transporter without graph | ring |" not in md  # nothing to pair on the ring
 
 
+def _frames(pick: list[float], place: list[float], episodes: list[int]) -> dict:
+    return {"pick": pick, "place": place, "episode": episodes, "shape": ["line"] * len(pick)}
+
+
+def test_paired_errors_test_each_object_by_episode_and_leave_out_what_cannot_be_tested():
+    from lerobot_graph_transporter.evaluation.metrics import paired_errors
+
+    episodes = [3, 3, 4, 4, 5]
+    reference = {"rope": _frames([0.05] * 5, [0.06] * 5, episodes), "ring": _frames([0.1], [0.1], [9])}
+    worse = {"rope": _frames([0.07] * 5, [0.05] * 5, episodes), "ring": _frames([0.2], [0.2], [9])}
+    tests = paired_errors(worse, reference, resamples=500)
+    assert list(tests) == ["rope"]  # the ring's single test episode gives nothing to test by episode
+    assert tests["rope"]["e_pick"]["difference"] == pytest.approx(0.02)
+    assert tests["rope"]["e_place"]["difference"] == pytest.approx(-0.01)
+    assert tests["rope"]["e_pick"]["n_groups"] == 3 and tests["rope"]["e_pick"]["n_frames"] == 5
+    assert paired_errors({"ring": worse["ring"]}, reference, resamples=10) == {}  # no rope frames
+    with pytest.raises(ValueError, match="other frames"):
+        paired_errors({"rope": _frames([0.07] * 5, [0.05] * 5, [3, 3, 4, 4, 6])}, reference)
+
+
+def test_results_pair_each_rows_imitation_errors_with_graph_transporters():
+    from lerobot_graph_transporter.evaluation.results import PAIRED_ERRORS, add_paired_errors
+
+    episodes = [0, 0, 1, 1, 2, 2, 3, 3]
+    graph = _frames([0.02] * 8, [0.05] * 8, episodes)
+    baseline = _frames([0.03] * 8, [0.05, 0.04] * 4, episodes)
+    results = _fake_results()
+    add_paired_errors(results, {"graph_transporter": {"rope": graph}, "baseline": {"rope": baseline},
+                                "baseline_tta_rotations": None}, resamples=2000)
+    assert PAIRED_ERRORS not in results["graph_transporter"]["rope"]  # not against itself
+    assert "ring" not in results["baseline"] and "baseline_tta_rotations" not in results
+    entry = results_json(results)["baseline"]["rope"][PAIRED_ERRORS]
+    assert entry["e_pick"]["difference"] == pytest.approx(0.01) and entry["e_pick"]["n_episodes"] == 4
+    assert entry["e_pick"]["ci95"] == pytest.approx([0.01, 0.01])
+    # each of 4 episodes 0.01 worse: only the 2 of 16 sign flips with one sign for all reach it
+    assert 0.09 < entry["e_pick"]["p_value"] < 0.16
+    assert entry["e_place"]["difference"] == pytest.approx(-0.005)
+    md = results_markdown(results, {})
+    assert "## Imitation error paired against Graph-Transporter (the same test frames)" in md
+    pick, place = entry["e_pick"], entry["e_place"]
+    assert (f"| Transporter without graph | rope | +0.0100 (+0.0100 to +0.0100) | {pick['p_value']:.3f} | "
+            f"-0.0050 (-0.0050 to -0.0050) | {place['p_value']:.3f} | 8 / 4 |") in md
+    # without per-frame errors of Graph-Transporter there is nothing to pair with
+    unpaired = _fake_results()
+    add_paired_errors(unpaired, {"graph_transporter": None, "baseline": {"rope": baseline}})
+    assert unpaired == _fake_results() and "Imitation error paired" not in results_markdown(unpaired, {})
+
+
 @pytest.mark.parametrize("figures", [[], ["figures/curve.png"]])
 @pytest.mark.parametrize("old_notes", ["", "### Old\n\n- first run"])
 def test_replacing_the_notes_renders_what_the_writer_would(figures, old_notes):
@@ -498,6 +546,41 @@ def test_reproduce_adds_a_row_per_inference_masks_setting_of_the_same_checkpoint
     with pytest.raises(ValueError, match="train it too"):
         reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results",
                                    models=("baseline",), progress=False, inference_mask_rows=("none",))
+
+
+def test_reproduce_pairs_every_rows_imitation_errors_with_graph_transporters_frames(monkeypatch, tmp_path):
+    """The per-frame errors kept beside each imitation cache reach results.json/md as each row's
+    difference from Graph-Transporter; the imitation is asked to keep them (``frames``)."""
+    from lerobot_graph_transporter.evaluation.checkpoint import frames_record
+
+    reproduce_module, _ = _stub_reproduce_stages(monkeypatch)
+    _fake_measurements(monkeypatch, reproduce_module, lambda overrides: [True, False])
+    asked = []
+    episodes = [0, 0, 1, 2, 2]
+
+    def imitation(checkpoint, root, repo_id, cache, overrides, frames=False, **kw):
+        asked.append(frames)
+        pick = [0.02] * 5 if checkpoint.parent.name == "graph_transporter" else [0.04] * 5
+        per_frame = {"rope": {"pick": pick, "place": [0.05] * 5, "episode": episodes, "shape": ["V"] * 5}}
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        frames_record(cache).write_text(json.dumps(per_frame))
+        return {"rope": {"e_pick": pick[0], "e_place": 0.05}}
+
+    monkeypatch.setattr(reproduce_module, "imitation_errors", imitation)
+    preset = reproduce_module.PRESETS["demo"]
+    ours = reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results", progress=False,
+                                      inference_mask_rows=("pick_only",))
+    assert asked == [True, True, True]
+    key = "imitation_vs_graph_transporter"
+    assert key not in ours["graph_transporter"]["rope"]
+    # the mask row's errors are the fake's for its checkpoint, Graph-Transporter's: no difference
+    assert ours["graph_transporter_goal_mask_off"]["rope"][key]["e_pick"]["difference"] == 0
+    data = json.loads((tmp_path / "results" / "results.json").read_text())
+    assert data["baseline"]["rope"][key]["e_pick"]["difference"] == pytest.approx(0.02)
+    assert data["baseline"]["rope"][key]["e_place"]["difference"] == 0
+    assert data["baseline"]["rope"][key]["e_pick"]["n_episodes"] == 3
+    md = (tmp_path / "results" / "results.md").read_text()
+    assert "| Transporter without graph | rope | +0.0200 (+0.0200 to +0.0200) |" in md
 
 
 def test_reproduce_adds_a_test_time_augmentation_row_for_every_row(monkeypatch, tmp_path):

@@ -18,7 +18,7 @@ from gym_deformable.fingerprint import simulation_fingerprint
 
 from lerobot_graph_transporter.demonstrations.generate import SIDECAR, dataset_digest
 from lerobot_graph_transporter.evaluation import lerobot_runs
-from lerobot_graph_transporter.evaluation.imitation import evaluate_imitation
+from lerobot_graph_transporter.evaluation.imitation import frame_errors, imitation_means
 from lerobot_graph_transporter.inference_overrides import InferenceOverrides
 
 ENV_TASKS = {"rope": "Rope-v0", "ring": "RopeRing-v0"}
@@ -80,13 +80,16 @@ def imitation_errors(
     overrides: InferenceOverrides | None = None,
     threads: int | None = None,
     per_shape: bool = False,
+    frames: bool = False,
 ) -> dict[str, dict]:
     """``{object: {e_pick, e_place, n_frames, by_shape}}`` on ``split``, kept in the JSON file
     ``cache`` (reused when it exists, unless ``per_shape`` asks for the per-goal-shape errors a
     cache written before they were measured lacks, and the dataset is there to measure them); it
     runs in this process, its torch threads capped to ``threads``. The dataset measured on is
     recorded beside the cache (``dataset_record``); given another one, the cache is not reused as
-    its measurement: that is an error (caches from before the record are taken as they are)."""
+    its measurement: that is an error (caches from before the record are taken as they are).
+    Every frame's errors go beside it too (``frames_record``), for pairing two checkpoints frame
+    by frame; ``frames`` measures again a cache written before they were kept."""
     digest = _dataset_digest(dataset_root)
     if cache.exists():
         record = dataset_record(cache)
@@ -97,14 +100,18 @@ def imitation_errors(
                 f"{theirs['repo_id']}) than {dataset_root}: evaluate into another --output-dir, or remove it"
             )
         cached = json.loads(cache.read_text())
-        if not per_shape or dataset_root is None or all("by_shape" in e for e in cached.values()):
+        shapes_kept = not per_shape or all("by_shape" in e for e in cached.values())
+        frames_kept = not frames or frames_record(cache).is_file()
+        if dataset_root is None or (shapes_kept and frames_kept):
             return cached
     print(f"imitation error of {checkpoint} on the {split} split", flush=True)
     with _torch_threads(threads):
-        errors = evaluate_imitation(
+        per_frame = frame_errors(
             checkpoint, dataset_root, repo_id, split, device=device, progress=progress, overrides=overrides
         )
+    errors = imitation_means(per_frame)
     cache.parent.mkdir(parents=True, exist_ok=True)
+    frames_record(cache).write_text(json.dumps(per_frame))
     cache.write_text(json.dumps(errors, indent=2))
     if digest is not None:
         record = {"root": str(dataset_root), "repo_id": repo_id, "digest": digest}
@@ -115,6 +122,17 @@ def imitation_errors(
 def dataset_record(cache: Path) -> Path:
     """Beside an imitation cache: which dataset it was measured on (``generate.dataset_digest``)."""
     return cache.with_name(cache.stem + ".dataset.json")
+
+
+def frames_record(cache: Path) -> Path:
+    """Beside an imitation cache: each frame's errors, episode and goal shape (``imitation.frame_errors``)."""
+    return cache.with_name(cache.stem + ".frames.json")
+
+
+def recorded_frames(cache: Path) -> dict[str, dict[str, list]] | None:
+    """The frames kept beside an imitation cache; None for a cache written before they were kept."""
+    path = frames_record(cache)
+    return json.loads(path.read_text()) if path.is_file() else None
 
 
 def _dataset_digest(dataset_root: Path | None) -> str | None:

@@ -134,6 +134,30 @@ def paired_error_difference(
     }
 
 
+def paired_errors(
+    run: dict[str, dict[str, list]],
+    reference: dict[str, dict[str, list]],
+    resamples: int = 10_000,
+    seed: int = 0,
+) -> dict[str, dict[str, dict]]:
+    """``{object: {"e_pick"|"e_place": paired_error_difference}}``: ``run``'s errors minus
+    ``reference``'s, both ``imitation.frame_errors``' output, tested by episode. Errors measured on
+    other frames (another split or dataset) are an error; an object that one of them lacks, or
+    whose frames come from a single episode (nothing to test by episode), is left out."""
+    out = {}
+    for obj, ref in reference.items():
+        mine = run.get(obj)
+        if mine is None or len(set(ref["episode"])) < 2:
+            continue
+        if mine["episode"] != ref["episode"]:
+            raise ValueError(f"the two runs' errors of {obj} were measured on other frames")
+        out[obj] = {
+            f"e_{error}": paired_error_difference(mine[error], ref[error], ref["episode"], resamples, seed)
+            for error in ("pick", "place")
+        }
+    return out
+
+
 def keypoint_coverage(keypoints_rc: np.ndarray, beads_rc: np.ndarray, radius: float) -> tuple[float, float]:
     """How well keypoints sit on the object: (bead coverage, keypoint precision) in [0, 1].
 

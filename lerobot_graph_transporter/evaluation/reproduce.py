@@ -37,10 +37,12 @@ from lerobot_graph_transporter.evaluation.checkpoint import (
     eval_done,
     held_out_success,
     imitation_errors,
+    recorded_frames,
 )
 from lerobot_graph_transporter.evaluation.results import (
     INFERENCE_MASK_ROWS,
     TEST_TIME_AUGMENTATION_ROWS,
+    add_paired_errors,
     augmented_key,
     override_key,
     override_title,
@@ -394,9 +396,13 @@ def reproduce(
         cache = output_dir / "imitation" / f"{key}.json"
         with times.timing("imitation" + stage, work_left=not cache.exists()):
             errors = imitation_errors(
-                checkpoint, root, repo_id, cache, device=device, progress=progress, overrides=overrides
+                checkpoint, root, repo_id, cache, device=device, progress=progress, overrides=overrides,
+                frames=True,
             )
         ours[key] = {obj: dict(values) for obj, values in errors.items()}
+    # Table I's claim, tested: every row's errors minus Graph-Transporter's, frame by frame.
+    add_paired_errors(ours, {key: recorded_frames(output_dir / "imitation" / f"{key}.json")
+                             for key, *_ in evaluations})
     for stage in dict.fromkeys(stage for *_, stage in evaluations):
         work = {
             f"{key}/{obj}": lerobot_runs.thread_capped(

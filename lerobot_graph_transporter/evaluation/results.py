@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from lerobot_graph_transporter.evaluation.lerobot_runs import policy_flags
-from lerobot_graph_transporter.evaluation.metrics import paired_success, wilson_interval
+from lerobot_graph_transporter.evaluation.metrics import paired_errors, paired_success, wilson_interval
 
 INFERENCE_MASK_ROWS = {
     "pick_only": "graph_transporter_goal_mask_off",
@@ -111,8 +111,34 @@ def results_json(ours: dict) -> dict:
                 lo, hi = wilson_interval(int(r["successes"]), int(r["n_tasks"]))
                 entry["success_ci95"] = [lo, hi]
                 entry["mean_actions_successful"] = r.get("mean_actions_successful")
+            if PAIRED_ERRORS in r:
+                entry[PAIRED_ERRORS] = {
+                    error: {"difference": t["difference"], "ci95": [t["ci95_low"], t["ci95_high"]],
+                            "p_value": t["p_value"], "n_frames": t["n_frames"], "n_episodes": t["n_groups"]}
+                    for error, t in r[PAIRED_ERRORS].items()
+                }
             out[model][obj] = entry
     return out
+
+
+REFERENCE = "graph_transporter"
+"""The row every other row is paired against, on the same tasks and on the same frames."""
+PAIRED_ERRORS = f"imitation_vs_{REFERENCE}"
+"""Key, in a row's object entry, of its imitation errors minus the reference's (``add_paired_errors``)."""
+
+
+def add_paired_errors(ours: dict, frames: dict[str, dict | None], resamples: int = 10_000) -> None:
+    """Put each row's paired imitation-error test against ``REFERENCE`` into ``ours``: ``frames``
+    holds every row's ``imitation.frame_errors`` (None where its cache predates them, and then
+    that row goes without)."""
+    reference = frames.get(REFERENCE)
+    if reference is None:
+        return
+    for key, mine in frames.items():
+        if key == REFERENCE or mine is None:
+            continue
+        for obj, tests in paired_errors(mine, reference, resamples).items():
+            ours[key].setdefault(obj, {})[PAIRED_ERRORS] = tests
 
 
 def cell(x: float | None, pct: bool = False) -> str:
@@ -184,6 +210,7 @@ def results_markdown(ours: dict, context: dict) -> str:
                 f"{100 * lo:.0f}-{100 * hi:.0f} % | {o['n_tasks']} | "
                 + (f"{mean_actions:.1f} |" if mean_actions is not None else "n/a |")
             )
+    lines += _paired_error_lines(res, titles)
     lines += _paired_lines(ours, titles)
     lines += _success_shape_lines(ours, titles)
     lines += _shape_lines(ours, titles)
@@ -196,7 +223,39 @@ def results_markdown(ours: dict, context: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _paired_lines(ours: dict, titles: dict[str, str], reference: str = "graph_transporter") -> list[str]:
+def _paired_error_lines(res: dict, titles: dict[str, str]) -> list[str]:
+    """Each other row's imitation errors against Graph-Transporter's on the same test frames."""
+    rows = []
+    for model in row_order(res):
+        for obj in OBJECTS:
+            tests = res[model].get(obj, {}).get(PAIRED_ERRORS)
+            if not tests:
+                continue
+            cells = [
+                f"{t['difference']:+.4f} ({t['ci95'][0]:+.4f} to {t['ci95'][1]:+.4f}) | {t['p_value']:.3f}"
+                for t in (tests["e_pick"], tests["e_place"])
+            ]
+            rows.append(f"| {titles.get(model, model)} | {obj} | {' | '.join(cells)} | "
+                        f"{tests['e_pick']['n_frames']} / {tests['e_pick']['n_episodes']} |")
+    if not rows:
+        return []
+    reference = titles[REFERENCE]
+    return [
+        "",
+        f"## Imitation error paired against {reference} (the same test frames)",
+        "",
+        f"Each row's error minus {reference}'s, frame by frame (positive: {reference} is closer to the "
+        "oracle), with a 95 % bootstrap interval over episodes and a two-sided sign-flip p-value over "
+        "episodes (the frames of one demonstration are not independent; small p: unlikely to be chance).",
+        "",
+        "| model | object | e_pick difference (95 % CI) | p | e_place difference (95 % CI) | p "
+        "| frames / episodes |",
+        "|---|---|---|---|---|---|---|",
+        *rows,
+    ]
+
+
+def _paired_lines(ours: dict, titles: dict[str, str], reference: str = REFERENCE) -> list[str]:
     """Each other model against Graph-Transporter on the same held-out tasks, task by task."""
     rows = []
     for model in row_order(ours):
