@@ -10,23 +10,27 @@ from lerobot.optim import AdamConfig
 from lerobot.optim.schedulers import CosineDecayWithWarmupSchedulerConfig
 
 from lerobot_graph_transporter.config_errors import reported
-from lerobot_graph_transporter.model.chain import CHAIN_LINKS
-from lerobot_graph_transporter.model.symmetry import SYMMETRIES
+from lerobot_graph_transporter.inference_overrides import (
+    CHAIN_LINKS,
+    INFERENCE_MASKS,
+    INFERENCE_SETTINGS,
+    PICK_PRIORS,
+    PLACE_SOURCES,
+    TEST_TIME_AUGMENTATIONS,
+)
+
+__all__ = [
+    "CHAIN_LINKS",
+    "INFERENCE_MASKS",
+    "INFERENCE_SETTINGS",
+    "KEYPOINT_SOURCES",
+    "PICK_PRIORS",
+    "PLACE_SOURCES",
+    "TEST_TIME_AUGMENTATIONS",
+    "GraphTransporterConfig",
+]
 
 KEYPOINT_SOURCES = ("learned", "ground_truth")
-INFERENCE_MASKS = ("as_trained", "pick_only", "none")
-TEST_TIME_AUGMENTATIONS = tuple(SYMMETRIES)
-PLACE_SOURCES = ("model", "chain")
-PICK_PRIORS = ("none", "chain")
-# The settings a loaded checkpoint may act with other than its own (``InferenceOverrides``),
-# with their allowed values.
-INFERENCE_SETTINGS: dict[str, tuple[str, ...]] = {
-    "inference_masks": INFERENCE_MASKS,
-    "test_time_augmentation": TEST_TIME_AUGMENTATIONS,
-    "place_source": PLACE_SOURCES,
-    "pick_prior": PICK_PRIORS,
-    "chain_links": CHAIN_LINKS,
-}
 
 
 @PreTrainedConfig.register_subclass("graph_transporter")

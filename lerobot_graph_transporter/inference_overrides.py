@@ -13,7 +13,24 @@ from __future__ import annotations
 import argparse
 from dataclasses import asdict, dataclass, fields
 
-__all__ = ["InferenceOverrides", "add_inference_arguments", "parse_settings"]
+from lerobot_graph_transporter.model.chain import CHAIN_LINKS
+
+__all__ = ["INFERENCE_SETTINGS", "InferenceOverrides", "add_inference_arguments", "parse_settings"]
+
+INFERENCE_MASKS = ("as_trained", "pick_only", "none")
+TEST_TIME_AUGMENTATIONS = ("none", "rotations", "dihedral")
+"""The keys of ``model.symmetry.SYMMETRIES``, spelled out so that parsing needs no torch."""
+PLACE_SOURCES = ("model", "chain")
+PICK_PRIORS = ("none", "chain")
+INFERENCE_SETTINGS: dict[str, tuple[str, ...]] = {
+    "inference_masks": INFERENCE_MASKS,
+    "test_time_augmentation": TEST_TIME_AUGMENTATIONS,
+    "place_source": PLACE_SOURCES,
+    "pick_prior": PICK_PRIORS,
+    "chain_links": CHAIN_LINKS,
+}
+"""The ``GraphTransporterConfig`` fields a loaded checkpoint may act with other than its own, with
+their allowed values (the config checks its fields against these)."""
 
 
 def parse_settings(text: str, skip_empty: bool = False) -> dict[str, str]:
@@ -58,12 +75,6 @@ _HELP = {
 }
 
 
-def _allowed() -> dict[str, tuple[str, ...]]:
-    from lerobot_graph_transporter.configuration_graph_transporter import INFERENCE_SETTINGS
-
-    return INFERENCE_SETTINGS
-
-
 @dataclass(frozen=True)
 class InferenceOverrides:
     """Values that replace a checkpoint's own inference settings; None keeps the checkpoint's.
@@ -80,7 +91,7 @@ class InferenceOverrides:
         given = self.given()
         if not given:
             return
-        allowed = _allowed()
+        allowed = INFERENCE_SETTINGS
         for name, value in given.items():
             if value not in allowed[name]:
                 raise ValueError(f"--policy.{name} must be one of {allowed[name]}, got {value!r}")
@@ -124,7 +135,7 @@ class InferenceOverrides:
 def add_inference_arguments(parser: argparse.ArgumentParser, condition: str = "") -> None:
     """``--policy.<name>`` for each setting (default: the checkpoint's own); ``condition`` opens
     each help text (e.g. ``"with --policy.path: "``)."""
-    allowed = _allowed()
+    allowed = INFERENCE_SETTINGS
     for f in fields(InferenceOverrides):
         parser.add_argument(
             f"--policy.{f.name}",

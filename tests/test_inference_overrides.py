@@ -18,6 +18,12 @@ def test_every_setting_is_a_config_field_with_its_allowed_values():
         assert getattr(config, name) in allowed  # the config's default is one of them
 
 
+def test_the_spelled_out_choices_are_those_the_model_implements():
+    from lerobot_graph_transporter.model.symmetry import SYMMETRIES
+
+    assert INFERENCE_SETTINGS["test_time_augmentation"] == tuple(SYMMETRIES)
+
+
 def test_suffix_names_each_given_setting_as_the_recorded_evaluations_do():
     assert InferenceOverrides().suffix() == "" and InferenceOverrides().given() == {}
     both = InferenceOverrides(inference_masks="pick_only", place_source="chain", pick_prior="chain")

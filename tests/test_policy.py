@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import torch
-from conftest import TINY_REPO_ID
+from conftest import TINY_REPO_ID, subprocess_env
 from gym_deformable import camera
 from gym_deformable.state import ENV_STATE_DIM
 from lerobot.configs.types import FeatureType, PolicyFeature
@@ -63,7 +66,48 @@ def test_plugin_is_found_by_lerobots_discovery():
 
     names = {d.metadata.get("Name") for d in importlib.metadata.distributions()}
     assert "lerobot_policy_graph_transporter" in names
-    import lerobot_policy_graph_transporter  # noqa: F401
+    # in a fresh interpreter: importing the plugin alone registers both configs
+    code = (
+        "import lerobot_policy_graph_transporter\n"
+        "from lerobot.configs.policies import PreTrainedConfig\n"
+        "from lerobot.envs.configs import EnvConfig\n"
+        "print(PreTrainedConfig.get_choice_class('graph_transporter').__name__,"
+        " EnvConfig.get_choice_class('deformable').__name__)"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=subprocess_env(),
+                         timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.split() == ["GraphTransporterConfig", "DeformableEnvConfig"]
+
+
+def test_the_command_line_parses_without_importing_lerobot():
+    """``graph-transporter --help`` and argument errors come in about a second: the package and
+    its argument parsers import neither lerobot's configs (about 3 s) nor the policy."""
+    code = (
+        "import sys\n"
+        "from lerobot_graph_transporter.cli import build_parser\n"
+        "build_parser()\n"
+        "import lerobot_graph_transporter as package\n"
+        "print([m for m in ('lerobot.configs', 'lerobot_graph_transporter.configuration_graph_transporter')"
+        " if m in sys.modules])\n"
+        "print(package.GraphTransporterConfig.__name__)"  # the names are still there, on first use
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=subprocess_env(),
+                         timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.splitlines() == ["[]", "GraphTransporterConfig"]
+    import lerobot_graph_transporter
+    import lerobot_graph_transporter.model as model
+
+    with pytest.raises(AttributeError, match="no attribute 'Graph'"):
+        lerobot_graph_transporter.Graph  # noqa: B018
+    # the model package's names, given on first use, are each its module's own
+    assert len(model.__all__) == 17
+    for name in model.__all__:
+        assert getattr(model, name).__name__ == name
+        assert getattr(model, name).__module__ == f"lerobot_graph_transporter.model.{model._HOMES[name]}"
+    with pytest.raises(AttributeError, match="no attribute 'GCNN'"):
+        model.GCNN  # noqa: B018
 
 
 @pytest.mark.parametrize(
