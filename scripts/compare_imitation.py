@@ -24,6 +24,7 @@ import argparse
 import json
 from pathlib import Path
 
+from lerobot_graph_transporter.evaluation.commands import PAIRED_ERROR_HEADER, paired_error_row
 from lerobot_graph_transporter.evaluation.imitation import frame_errors
 from lerobot_graph_transporter.evaluation.metrics import paired_errors
 from lerobot_graph_transporter.inference_overrides import InferenceOverrides
@@ -103,12 +104,9 @@ def main(argv: list[str] | None = None) -> int:
     rows = pair_runs(errors, args.resamples, args.seed)
     print(f"Paired on the {args.split} frames (difference: run minus reference; "
           "p: sign flips over episodes)\n")
-    print("| object | error | run | reference | difference (95 % CI) | p | frames / episodes |")
-    print("|---|---|---|---|---|---|---|")
+    print("\n".join(PAIRED_ERROR_HEADER))
     for r in rows:
-        interval = f"{r['difference']:+.4f} ({r['ci95_low']:+.4f} to {r['ci95_high']:+.4f})"
-        print(f"| {r['object']} | {r['error']} | {r['run']} {r['mean_a']:.4f} | {r['reference']} "
-              f"{r['mean_b']:.4f} | {interval} | {r['p_value']:.3f} | {r['n_frames']} / {r['n_groups']} |")
+        print(paired_error_row(r["object"], r["error"], r["run"], r["reference"], r))
     if args.output:
         args.output.parent.mkdir(parents=True, exist_ok=True)
         args.output.write_text(json.dumps({"split": args.split, "rows": rows}, indent=2))

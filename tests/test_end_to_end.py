@@ -638,6 +638,65 @@ def _fake_dataset(folder: Path, seeds: list[int]) -> Path:
     return folder
 
 
+def test_compare_pairs_the_imitation_errors_kept_beside_each_evaluation(tmp_path, monkeypatch, capsys):
+    """evaluate keeps every frame's errors beside its imitation cache and names the cache in
+    summary.json; compare then pairs each run's errors with the reference's on the same frames,
+    and names (on stderr) a run it cannot pair: no frames kept, or another dataset."""
+    from lerobot_graph_transporter.cli import main as cli_main
+    from lerobot_graph_transporter.evaluation import checkpoint
+    from lerobot_graph_transporter.evaluation.metrics import paired_error_difference
+
+    _faked_eval_commands(monkeypatch)
+    episodes = [0, 0, 1, 1, 1]
+    picks = {"ref": [0.02, 0.04, 0.03, 0.03, 0.05], "mine": [0.01, 0.03, 0.03, 0.02, 0.04]}
+
+    def fake_frames(ckpt, root, repo_id, split, **kwargs):
+        pick = picks[Path(ckpt).name]
+        return {"rope": {"pick": pick, "place": [0.05] * 5, "episode": episodes, "shape": ["V"] * 5}}
+
+    monkeypatch.setattr(checkpoint, "frame_errors", fake_frames)
+    data = _fake_dataset(tmp_path / "data", [11, 12])
+    for name in picks:
+        ckpt = _checkpoint_files(tmp_path / name)
+        out = tmp_path / "eval" / name
+        assert cli_main(["evaluate", f"--policy.path={ckpt}", f"--dataset.root={data}", f"--output-dir={out}",
+                         "--eval-episodes=2", "--objects", "rope"]) == 0
+    mine = tmp_path / "eval" / "mine"
+    summary = json.loads((mine / "summary.json").read_text())
+    assert summary["imitation_cache"] == "imitation_test.json"
+    assert summary["rope"]["e_pick"] == pytest.approx(0.026)
+    capsys.readouterr()
+    runs = [f"ref={tmp_path / 'eval' / 'ref' / 'summary.json'}", f"mine={mine / 'summary.json'}"]
+    assert cli_main(["compare", *runs]) == 0
+    out = capsys.readouterr().out
+    test = paired_error_difference(picks["mine"], picks["ref"], episodes)
+    assert "Imitation error paired against ref" in out
+    interval = f"{test['difference']:+.4f} ({test['ci95_low']:+.4f} to {test['ci95_high']:+.4f})"
+    assert f"| rope | e_pick | mine 0.0260 | ref 0.0340 | {interval} | {test['p_value']:.3f} | 5 / 2 |" in out
+    assert "| rope | e_place | mine 0.0500 | ref 0.0500 | +0.0000" in out
+    # a run evaluated without its frames kept, and one on another dataset: named, not paired
+    (mine / "imitation_test.frames.json").unlink()
+    assert cli_main(["compare", *runs]) == 0
+    captured = capsys.readouterr()
+    assert "Imitation error paired" not in captured.out
+    assert "mine: no imitation errors paired, mine has no per-frame errors kept" in captured.err
+    record = tmp_path / "eval" / "ref" / "imitation_test.dataset.json"
+    record.write_text(json.dumps({**json.loads(record.read_text()), "digest": "another"}))
+    (mine / "imitation_test.frames.json").write_text(json.dumps(fake_frames(mine, data, "local/x", "test")))
+    assert cli_main(["compare", *runs]) == 0
+    assert "mine: no imitation errors paired, measured on another dataset than ref" in capsys.readouterr().err
+    # a reproduce folder's eval/<row> finds its frames in imitation/<row>.frames.json
+    from lerobot_graph_transporter.evaluation.commands import load_run
+
+    folder = tmp_path / "reproduce" / "eval" / "baseline"
+    _fake_eval_info([f"--output_dir={folder / 'rope'}"])
+    assert load_run("b", folder)["imitation_cache"] is None
+    cache = tmp_path / "reproduce" / "imitation" / "baseline.json"
+    cache.parent.mkdir()
+    cache.write_text("{}")
+    assert load_run("b", folder)["imitation_cache"] == str(cache)
+
+
 def test_evaluate_never_reads_one_datasets_imitation_error_as_anothers(tmp_path, monkeypatch, capsys):
     """The imitation cache records the dataset it was measured on: a copy of it reads the cache,
     another dataset (other tasks) is refused with what to do; a cache from before the record is read."""

@@ -149,6 +149,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
                 "goal_shapes": None if shapes is None else {obj: list(v) for obj, v in shapes.items()},
                 "bead_colors": bead_colors,
                 "objects": list(objects),
+                # beside this file: the errors and, where kept, every frame's (compare pairs them)
+                "imitation_cache": imitation_cache.name if imitation_cache.exists() else None,
                 **measured,
             },
             indent=2,
@@ -216,6 +218,9 @@ def load_run(label: str, path: Path) -> dict:
                 runs[obj]["simulation_fingerprint"] = fingerprint
             runs[obj]["goal_shapes"] = recorded_goal_shapes(info.parent)
             runs[obj]["eval_dir"] = str(info.parent)  # where compare --by-shape keeps the tasks' shapes
+        # reproduce's eval/<row> has its errors in imitation/<row>.json
+        cache = path.parent.parent / "imitation" / f"{path.name}.json"
+        runs["imitation_cache"] = str(cache) if cache.is_file() else None
         return runs
     if not path.is_file():
         raise ValueError(f"{label}: no such file or folder {path}")
@@ -225,6 +230,8 @@ def load_run(label: str, path: Path) -> dict:
     for obj in objects:
         if "episode_successes" not in summary.get(obj, {}):
             raise ValueError(f"{label}: {path} has no per-task successes for {obj} (not a summary.json?)")
+    if summary.get("imitation_cache"):
+        summary["imitation_cache"] = str(path.parent / summary["imitation_cache"])
     return summary
 
 
@@ -307,10 +314,86 @@ def _cmd_compare(args: argparse.Namespace) -> int:
             except ValueError as err:
                 raise ValueError(f"{label} vs {ref_label} on {obj}: {err}") from err
             lines.append(_pair_row([obj, label], pair))
+    lines += _paired_imitation(ref_label, ref, others, objects)
     if args.by_shape:
         lines += ["", *_paired_by_shape(ref_label, ref, others, objects)]
     print("\n".join(lines))
     return 0
+
+
+def _imitation_frames(run: dict, objects: list[str]) -> tuple[dict | None, str | None]:
+    """A run's per-frame imitation errors of ``objects`` (those of its goal shapes where it was
+    evaluated on some), and the digest of the dataset they were measured on; (None, None) without."""
+    from lerobot_graph_transporter.evaluation.checkpoint import dataset_record, recorded_frames
+
+    cache = run.get("imitation_cache")
+    frames = recorded_frames(Path(cache)) if cache else None
+    if frames is None:
+        return None, None
+    record = dataset_record(Path(cache))
+    digest = json.loads(record.read_text()).get("digest") if record.is_file() else None
+    mine = {}
+    for obj in (o for o in objects if o in frames):
+        shapes = run[obj].get("goal_shapes")
+        keep = [i for i, s in enumerate(frames[obj]["shape"]) if shapes is None or s in shapes]
+        mine[obj] = {field: [values[i] for i in keep] for field, values in frames[obj].items()}
+    return mine, digest
+
+
+PAIRED_ERROR_HEADER = (
+    "| object | error | run | reference | difference (95 % CI) | p | frames / episodes |",
+    "|---|---|---|---|---|---|---|",
+)
+
+
+def paired_error_row(obj: str, error: str, run: str, reference: str, test: dict) -> str:
+    """One ``PAIRED_ERROR_HEADER`` row: ``metrics.paired_error_difference``'s figures for ``run``."""
+    interval = f"{test['difference']:+.4f} ({test['ci95_low']:+.4f} to {test['ci95_high']:+.4f})"
+    return (f"| {obj} | {error} | {run} {test['mean_a']:.4f} | {reference} {test['mean_b']:.4f} | "
+            f"{interval} | {test['p_value']:.3f} | {test['n_frames']} / {test['n_groups']} |")
+
+
+def _paired_imitation(
+    ref_label: str, ref: dict, others: list[tuple[str, dict]], objects: list[str]
+) -> list[str]:
+    """compare's second table: each run's imitation errors minus the reference's on the same frames
+    (``metrics.paired_errors``), from the per-frame errors kept beside their imitation caches; a run
+    without them, or measured on another dataset or split, is named in a note instead."""
+    from lerobot_graph_transporter.evaluation.metrics import paired_errors
+
+    ref_frames, ref_digest = _imitation_frames(ref, objects)
+    mine = {label: _imitation_frames(other, objects) for label, other in others}
+    if ref_frames is None and all(frames is None for frames, _ in mine.values()):
+        return []  # evaluated before the frames were kept, or success only: the success table alone
+    rows, notes = [], []
+    for label, (frames, digest) in mine.items():
+        if ref_frames is None or frames is None:
+            which = ref_label if ref_frames is None else label
+            notes.append(f"{label}: no imitation errors paired, {which} has no per-frame errors kept "
+                         "(evaluated with --no-imitation, or before they were kept: evaluate it again)")
+            continue
+        if None not in (digest, ref_digest) and digest != ref_digest:
+            notes.append(f"{label}: no imitation errors paired, measured on another dataset than {ref_label}")
+            continue
+        try:
+            tests = paired_errors(frames, ref_frames)
+        except ValueError as err:  # another split of the same dataset
+            notes.append(f"{label}: no imitation errors paired, {err}")
+            continue
+        rows += [paired_error_row(obj, error, label, ref_label, test)
+                 for obj, by_error in tests.items() for error, test in by_error.items()]
+    for note in notes:
+        print(f"note: {note}", file=sys.stderr)
+    if not rows:
+        return []
+    return [
+        "",
+        f"Imitation error paired against {ref_label} (the same frames; difference: run minus reference, "
+        "negative: the run is closer to the oracle; 95 % interval and two-sided sign-flip p over episodes)",
+        "",
+        *PAIRED_ERROR_HEADER,
+        *rows,
+    ]
 
 
 def _pair_row(cells: list[str], pair: dict) -> str:
@@ -653,7 +736,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
             "object, each run against the first: the tasks only one of the two solved, and the exact "
             "McNemar p-value of that split (small: unlikely to be chance), over the objects every run "
             "measured. The runs must have met the same held-out tasks (evaluate's and reproduce's "
-            "defaults do). Example: graph-transporter "
+            "defaults do). Where both runs' per-frame imitation errors are kept beside their imitation "
+            "caches (evaluate and reproduce keep them) and come from the same dataset and split, it "
+            "also pairs those frame by frame: run minus reference, a 95 % interval and a sign-flip "
+            "p-value over episodes. Example: graph-transporter "
             "compare graph=outputs/a/summary.json baseline=outputs/reproduce/eval/baseline"
         ),
     )
