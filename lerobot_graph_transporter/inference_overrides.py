@@ -11,11 +11,18 @@ import lerobot at import time, so argument parsing and plan checks stay fast.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Collection
 from dataclasses import asdict, dataclass, fields
 
 from lerobot_graph_transporter.model.chain import CHAIN_LINKS
 
-__all__ = ["INFERENCE_SETTINGS", "InferenceOverrides", "add_inference_arguments", "parse_settings"]
+__all__ = [
+    "INFERENCE_SETTINGS",
+    "InferenceOverrides",
+    "add_inference_arguments",
+    "labelled_overrides",
+    "parse_settings",
+]
 
 INFERENCE_MASKS = ("as_trained", "pick_only", "none")
 TEST_TIME_AUGMENTATIONS = ("none", "rotations", "dihedral")
@@ -130,6 +137,23 @@ class InferenceOverrides:
     def from_args(cls, args: argparse.Namespace) -> InferenceOverrides:
         """From the attributes ``add_inference_arguments`` adds."""
         return cls(**{f.name: getattr(args, f.name) for f in fields(cls)})
+
+
+def labelled_overrides(
+    text: str, what: str = "LABEL", labels: Collection[str] | None = None
+) -> tuple[str, InferenceOverrides]:
+    """``LABEL:name=value,...`` -> (label, ``InferenceOverrides``), as an argparse ``type``: the
+    settings one run of several acts with (``reproduce --rows MODEL:...``,
+    ``compare_imitation.py --settings LABEL:...``). ``labels``, where given, are the only labels
+    allowed; ``what`` names the label in the error."""
+    label, sep, settings = text.partition(":")
+    if not sep or not label or (labels is not None and label not in labels):
+        allowed = f" with {what} one of {', '.join(labels)}" if labels is not None else ""
+        raise argparse.ArgumentTypeError(f"{text!r} is not {what}:name=value,...{allowed}")
+    try:
+        return label, InferenceOverrides.parse(settings)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from err
 
 
 def add_inference_arguments(parser: argparse.ArgumentParser, condition: str = "") -> None:

@@ -27,7 +27,7 @@ from pathlib import Path
 from lerobot_graph_transporter.evaluation.commands import PAIRED_ERROR_HEADER, paired_error_row
 from lerobot_graph_transporter.evaluation.imitation import frame_errors
 from lerobot_graph_transporter.evaluation.metrics import paired_errors
-from lerobot_graph_transporter.inference_overrides import InferenceOverrides
+from lerobot_graph_transporter.inference_overrides import labelled_overrides
 
 
 def _run(text: str) -> tuple[str, Path]:
@@ -37,16 +37,6 @@ def _run(text: str) -> tuple[str, Path]:
     if not Path(path).is_dir():
         raise argparse.ArgumentTypeError(f"{path} is not a checkpoint folder (pretrained_model)")
     return label, Path(path)
-
-
-def _settings(text: str) -> tuple[str, InferenceOverrides]:
-    label, sep, settings = text.partition(":")
-    if not sep or not label:
-        raise argparse.ArgumentTypeError(f"{text!r} is not LABEL:name=value,...")
-    try:
-        return label, InferenceOverrides.parse(settings)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(str(err)) from err
 
 
 def pair_runs(errors: dict[str, dict], resamples: int, seed: int) -> list[dict]:
@@ -78,7 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dataset.repo_id", dest="repo_id", required=True, help="its repo id")
     parser.add_argument("--split", default="test", choices=("train", "val", "test"),
                         help="frames to measure (default: test)")
-    parser.add_argument("--settings", action="append", type=_settings, default=[], metavar="LABEL:SETTINGS",
+    parser.add_argument("--settings", action="append", type=labelled_overrides, default=[],
+                        metavar="LABEL:SETTINGS",
                         help="inference settings of one run, e.g. graph:inference_masks=pick_only (default: "
                         "each checkpoint's own)")
     parser.add_argument("--resamples", type=int, default=10_000,

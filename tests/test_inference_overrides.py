@@ -88,3 +88,20 @@ def test_parse_reads_name_value_pairs_and_names_what_is_wrong():
     ):
         with pytest.raises(ValueError, match=message):
             InferenceOverrides.parse(text)
+
+
+def test_labelled_overrides_parse_one_runs_settings_and_refuse_other_labels():
+    from lerobot_graph_transporter.inference_overrides import labelled_overrides
+
+    assert labelled_overrides("graph:--policy.inference_masks=pick_only,pick_prior=chain") == (
+        "graph", InferenceOverrides(inference_masks="pick_only", pick_prior="chain"))
+    assert labelled_overrides("baseline:chain_links=hue", "MODEL", ("baseline",))[0] == "baseline"
+    with pytest.raises(argparse.ArgumentTypeError, match="not MODEL:name=value,... with MODEL one of a, b"):
+        labelled_overrides("c:chain_links=hue", "MODEL", ("a", "b"))
+    for bad in ("chain_links=hue", ":chain_links=hue"):
+        with pytest.raises(argparse.ArgumentTypeError, match="is not LABEL:name=value"):
+            labelled_overrides(bad)
+    with pytest.raises(argparse.ArgumentTypeError, match="unknown inference setting 'colour'"):
+        labelled_overrides("a:colour=red")
+    with pytest.raises(argparse.ArgumentTypeError, match="must be one of"):
+        labelled_overrides("a:chain_links=geodesic")

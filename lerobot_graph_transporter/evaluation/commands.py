@@ -600,17 +600,9 @@ def _train_options(text: str) -> dict:
 def _override_row(text: str) -> tuple:
     """``MODEL:name=value,...`` -> (model, ``InferenceOverrides``), for ``--rows``."""
     from lerobot_graph_transporter.evaluation.reproduce import MODEL_CONFIG
-    from lerobot_graph_transporter.inference_overrides import InferenceOverrides
+    from lerobot_graph_transporter.inference_overrides import labelled_overrides
 
-    model, sep, settings = text.partition(":")
-    if not sep or model not in MODEL_CONFIG:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not MODEL:SETTINGS with MODEL one of {', '.join(MODEL_CONFIG)}"
-        )
-    try:
-        return model, InferenceOverrides.parse(settings)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(str(err)) from err
+    return labelled_overrides(text, "MODEL", MODEL_CONFIG)
 
 
 def _add_dataset_arguments(p: argparse.ArgumentParser, required: bool = True) -> None:
