@@ -199,7 +199,7 @@ def _cmd_export_detector(args: argparse.Namespace) -> int:
 
 
 def _add_pretrain_detector(sub: argparse._SubParsersAction) -> None:
-    from lerobot_graph_transporter.keypoint_pretraining import DetectorTraining
+    from lerobot_graph_transporter.keypoint_pretraining_config import DetectorTraining
 
     d = DetectorTraining()
     p = sub.add_parser(

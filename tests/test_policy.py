@@ -81,15 +81,15 @@ def test_plugin_is_found_by_lerobots_discovery():
 
 
 def test_the_command_line_parses_without_importing_lerobot():
-    """``graph-transporter --help`` and argument errors come in about a second: the package and
-    its argument parsers import neither lerobot's configs (about 3 s) nor the policy."""
+    """``graph-transporter --help`` and argument errors come at once: the package and its argument
+    parsers import neither lerobot's configs (about 3 s) nor torch (1.5 s) nor the simulation."""
     code = (
         "import sys\n"
         "from lerobot_graph_transporter.cli import build_parser\n"
         "build_parser()\n"
         "import lerobot_graph_transporter as package\n"
-        "print([m for m in ('lerobot.configs', 'lerobot_graph_transporter.configuration_graph_transporter')"
-        " if m in sys.modules])\n"
+        "heavy = ('lerobot', 'torch', 'pybullet', 'lerobot_graph_transporter.modeling_graph_transporter')\n"
+        "print([m for m in heavy if m in sys.modules])\n"
         "print(package.GraphTransporterConfig.__name__)"  # the names are still there, on first use
     )
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=subprocess_env(),

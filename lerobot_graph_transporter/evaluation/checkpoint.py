@@ -19,11 +19,9 @@ from gym_deformable.fingerprint import simulation_fingerprint
 from lerobot_graph_transporter.demonstrations.generate import SIDECAR, dataset_digest
 from lerobot_graph_transporter.evaluation import lerobot_runs
 from lerobot_graph_transporter.evaluation.imitation import frame_errors, imitation_means
+from lerobot_graph_transporter.evaluation.protocol import ENV_TASKS, EVAL_SEED
 from lerobot_graph_transporter.inference_overrides import InferenceOverrides
 
-ENV_TASKS = {"rope": "Rope-v0", "ring": "RopeRing-v0"}
-EVAL_SEED = 100_000
-"""First seed of the held-out tasks: far from the dataset's seeds, the same for every model."""
 FINGERPRINT_FILE = "simulation_fingerprint.txt"
 """Beside each object's lerobot-eval output: ``gym_deformable.fingerprint`` of the install that ran it."""
 

@@ -513,7 +513,7 @@ PRESET_FLAGS = {
 
 
 def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
-    from lerobot_graph_transporter.evaluation.reproduce import PRESETS
+    from lerobot_graph_transporter.evaluation.protocol import PRESETS
 
     p.add_argument("--output-dir", type=Path, default=None, help="where data, checkpoints and logs go")
     p.add_argument("--results-dir", type=Path, default=None, help="where results.md/json and figures go")
@@ -640,7 +640,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--output", default=None, help="also write the errors as JSON here")
     p.set_defaults(handler=_cmd_imitation)
 
-    from lerobot_graph_transporter.evaluation.checkpoint import ENV_TASKS, EVAL_SEED
+    from lerobot_graph_transporter.evaluation.protocol import ENV_TASKS, EVAL_SEED
 
     p = sub.add_parser(
         "evaluate",

@@ -24,7 +24,7 @@ import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 from lerobot_graph_transporter.demonstrations.generate import SIDECAR, episodes_of, generate
@@ -32,13 +32,13 @@ from lerobot_graph_transporter.demonstrations.plan import GenerationPlan
 from lerobot_graph_transporter.evaluation import figures, lerobot_runs
 from lerobot_graph_transporter.evaluation.checkpoint import (
     ENV_TASKS,
-    EVAL_SEED,
     add_success_by_shape,
     eval_done,
     held_out_success,
     imitation_errors,
     recorded_frames,
 )
+from lerobot_graph_transporter.evaluation.protocol import PRESETS, Preset
 from lerobot_graph_transporter.evaluation.results import (
     INFERENCE_MASK_ROWS,
     TEST_TIME_AUGMENTATION_ROWS,
@@ -159,29 +159,6 @@ def check_rows(rows: tuple[tuple[str, InferenceOverrides], ...], models: tuple[s
             overrides.apply(GraphTransporterConfig(**MODEL_CONFIG[model], device="cpu"))  # no device probe
         except ValueError as err:
             raise ValueError(f"row {model}:{overrides.describe()}: {err}") from err
-
-
-@dataclass(frozen=True)
-class Preset:
-    tasks_per_object: int
-    steps: int
-    batch_size: int
-    eval_episodes: int
-    detector_steps: int = 1500
-    workers: int = 2
-    train_jobs: int = 2  # models trained at once, the cores shared out (lerobot_runs.train_side_by_side)
-    eval_jobs: int = 2  # lerobot-eval runs at once, one object of one row each, the cores shared out
-    eval_batch_size: int = 2  # lerobot-eval runs this many envs in parallel processes
-    seed: int = 0
-    eval_seed: int = EVAL_SEED
-
-
-PRESETS = {
-    # The README's main command: a few dozen tasks and a short training, <= 15 min on 2 cores.
-    "demo": Preset(tasks_per_object=16, steps=150, batch_size=4, eval_episodes=4, detector_steps=300),
-    # The paper's experiment: 1000 tasks, 100 held-out tasks per object.
-    "paper": Preset(tasks_per_object=500, steps=6000, batch_size=8, eval_episodes=100),
-}
 
 
 def _git_commit() -> str:
