@@ -680,9 +680,13 @@ def test_compare_pairs_the_imitation_errors_kept_beside_each_evaluation(tmp_path
     captured = capsys.readouterr()
     assert "Imitation error paired" not in captured.out
     assert "mine: no imitation errors paired, mine has no per-frame errors kept" in captured.err
+    # evaluated again: the errors already there are kept as they are (no second measurement)
+    assert cli_main(["evaluate", f"--policy.path={tmp_path / 'mine'}", f"--dataset.root={data}",
+                     f"--output-dir={mine}", "--eval-episodes=2", "--objects", "rope"]) == 0
+    assert not (mine / "imitation_test.frames.json").exists()
+    (mine / "imitation_test.frames.json").write_text(json.dumps(fake_frames(mine, data, "local/x", "test")))
     record = tmp_path / "eval" / "ref" / "imitation_test.dataset.json"
     record.write_text(json.dumps({**json.loads(record.read_text()), "digest": "another"}))
-    (mine / "imitation_test.frames.json").write_text(json.dumps(fake_frames(mine, data, "local/x", "test")))
     assert cli_main(["compare", *runs]) == 0
     assert "mine: no imitation errors paired, measured on another dataset than ref" in capsys.readouterr().err
     # a reproduce folder's eval/<row> finds its frames in imitation/<row>.frames.json

@@ -370,7 +370,8 @@ def _paired_imitation(
         if ref_frames is None or frames is None:
             which = ref_label if ref_frames is None else label
             notes.append(f"{label}: no imitation errors paired, {which} has no per-frame errors kept "
-                         "(evaluated with --no-imitation, or before they were kept: evaluate it again)")
+                         "(success only, or measured before they were kept: "
+                         "scripts/compare_imitation.py measures them)")
             continue
         if None not in (digest, ref_digest) and digest != ref_digest:
             notes.append(f"{label}: no imitation errors paired, measured on another dataset than {ref_label}")
