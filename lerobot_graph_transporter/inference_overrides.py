@@ -98,10 +98,9 @@ class InferenceOverrides:
         given = self.given()
         if not given:
             return
-        allowed = INFERENCE_SETTINGS
         for name, value in given.items():
-            if value not in allowed[name]:
-                raise ValueError(f"--policy.{name} must be one of {allowed[name]}, got {value!r}")
+            if value not in INFERENCE_SETTINGS[name]:
+                raise ValueError(f"--policy.{name} must be one of {INFERENCE_SETTINGS[name]}, got {value!r}")
 
     def given(self) -> dict[str, str]:
         """The settings that replace the checkpoint's, by field name."""
@@ -159,12 +158,11 @@ def labelled_overrides(
 def add_inference_arguments(parser: argparse.ArgumentParser, condition: str = "") -> None:
     """``--policy.<name>`` for each setting (default: the checkpoint's own); ``condition`` opens
     each help text (e.g. ``"with --policy.path: "``)."""
-    allowed = INFERENCE_SETTINGS
     for f in fields(InferenceOverrides):
         parser.add_argument(
             f"--policy.{f.name}",
             dest=f.name,
             default=None,
-            choices=allowed[f.name],
+            choices=INFERENCE_SETTINGS[f.name],
             help=f"{condition}{_HELP[f.name]}; default: the checkpoint's setting",
         )

@@ -90,8 +90,7 @@ def imitation_errors(
     by frame; ``frames`` measures again a cache written before they were kept."""
     digest = _dataset_digest(dataset_root)
     if cache.exists():
-        record = dataset_record(cache)
-        theirs = json.loads(record.read_text()) if digest is not None and record.is_file() else None
+        theirs = recorded_dataset(cache) if digest is not None else None
         if theirs is not None and theirs["digest"] != digest:
             raise ValueError(
                 f"{cache} holds the imitation error measured on another dataset ({theirs['root']}, "
@@ -120,6 +119,13 @@ def imitation_errors(
 def dataset_record(cache: Path) -> Path:
     """Beside an imitation cache: which dataset it was measured on (``generate.dataset_digest``)."""
     return cache.with_name(cache.stem + ".dataset.json")
+
+
+def recorded_dataset(cache: Path) -> dict | None:
+    """``{"root", "repo_id", "digest"}`` of the dataset an imitation cache was measured on; None
+    for a cache written before that was recorded."""
+    record = dataset_record(cache)
+    return json.loads(record.read_text()) if record.is_file() else None
 
 
 def frames_record(cache: Path) -> Path:

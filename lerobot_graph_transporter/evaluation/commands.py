@@ -324,14 +324,13 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 def _imitation_frames(run: dict, objects: list[str]) -> tuple[dict | None, str | None]:
     """A run's per-frame imitation errors of ``objects`` (those of its goal shapes where it was
     evaluated on some), and the digest of the dataset they were measured on; (None, None) without."""
-    from lerobot_graph_transporter.evaluation.checkpoint import dataset_record, recorded_frames
+    from lerobot_graph_transporter.evaluation.checkpoint import recorded_dataset, recorded_frames
 
     cache = run.get("imitation_cache")
     frames = recorded_frames(Path(cache)) if cache else None
     if frames is None:
         return None, None
-    record = dataset_record(Path(cache))
-    digest = json.loads(record.read_text()).get("digest") if record.is_file() else None
+    digest = (recorded_dataset(Path(cache)) or {}).get("digest")
     mine = {}
     for obj in (o for o in objects if o in frames):
         shapes = run[obj].get("goal_shapes")
