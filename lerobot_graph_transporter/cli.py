@@ -45,7 +45,7 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
         default="uniform",
         help="uniform: the paper's one-colour object; hue: every bead in its own hue, the same tasks, "
         "physics and oracle actions, so the images say which bead lies where (docs/design.md "
-        "\"Beads told apart by colour\"; evaluate such a model with --env.bead_colors=hue)",
+        '"Beads told apart by colour"; evaluate such a model with --env.bead_colors=hue)',
     )
     p.add_argument("--seed", type=int, default=0, help="base seed: same seed, same dataset")
     p.add_argument("--val-fraction", type=float, default=0.1, help="share of tasks held out for val")

@@ -57,6 +57,7 @@ def parse_settings(text: str, skip_empty: bool = False) -> dict[str, str]:
         values[name] = value.strip()
     return values
 
+
 # Per setting: the label of its own output files (another setting is another measurement) and
 # the help of its ``--policy.<name>`` flag.
 _LABELS = {

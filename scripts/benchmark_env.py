@@ -81,8 +81,12 @@ def stability(obj: str, n_actions: int, seed: int) -> dict[str, float]:
         a = rng.uniform(lo, hi).astype(np.float32) if i % 2 else None
         if a is None:
             pos = env.bead_positions()
-            a = np.concatenate([pos[rng.integers(len(pos)), :2], rng.uniform(
-                env.action_space.low[:2], env.action_space.high[:2])]).astype(np.float32)
+            a = np.concatenate(
+                [
+                    pos[rng.integers(len(pos)), :2],
+                    rng.uniform(env.action_space.low[:2], env.action_space.high[:2]),
+                ]
+            ).astype(np.float32)
         env.step(a)
         pos = env.bead_positions()
         nan += int(not np.all(np.isfinite(pos)))
@@ -91,8 +95,14 @@ def stability(obj: str, n_actions: int, seed: int) -> dict[str, float]:
         outside += int(np.any(np.abs(pos[:, 0] - 0.4) > 0.5) or np.any(np.abs(pos[:, 1]) > 0.5))
     elapsed = time.perf_counter() - t
     env.close()
-    return {"stretch": worst_stretch, "min_z": min_z, "max_z": max_z, "nan": nan,
-            "off_table": outside, "actions_per_s_state_only": n_actions / elapsed}
+    return {
+        "stretch": worst_stretch,
+        "min_z": min_z,
+        "max_z": max_z,
+        "nan": nan,
+        "off_table": outside,
+        "actions_per_s_state_only": n_actions / elapsed,
+    }
 
 
 def _friction_or_none(text: str) -> float | None:
@@ -104,12 +114,16 @@ PROBE_FLAGS: dict[str, tuple[type | object, str]] = {
     "table_friction": (float, "override the table's lateral friction"),
     "lift_height": (float, "override the carry lift height in metres"),
     "settle_max_steps": (int, "override the settling cap in 240 Hz steps"),
-    "bead_half_height": (float, "half-height of the beads' collision boxes in metres, <= 0.005 (flat "
-                         "beads tip less)"),
+    "bead_half_height": (
+        float,
+        "half-height of the beads' collision boxes in metres, <= 0.005 (flat beads tip less)",
+    ),
     "solver_iterations": (int, "the world's constraint-solver iterations"),
     "constraint_max_force": (float, "newtons a bead-to-bead constraint may apply"),
-    "relax_friction": (_friction_or_none, "bead-on-table friction while a stretched chain relaxes after "
-                       "settling, or 'none' for no relaxation"),
+    "relax_friction": (
+        _friction_or_none,
+        "bead-on-table friction while a stretched chain relaxes after settling, or 'none' for no relaxation",
+    ),
 }
 """``ChainPhysics`` fields this script can override, each a ``--field-name`` flag: its type, its help."""
 
@@ -124,14 +138,27 @@ def main() -> None:
     parser.add_argument("--tasks", type=int, default=100, help="tasks per object (default 100)")
     parser.add_argument("--object", choices=["rope", "ring", "both"], default="both")
     parser.add_argument("--seed", type=int, default=0, help="first task seed")
-    parser.add_argument("--stability-actions", type=int, default=1000,
-                        help="random actions in the stability check (default 1000)")
-    parser.add_argument("--stability-seeds", type=int, default=1,
-                        help="stability checks from seeds --seed, --seed + 1, ... (default 1): the worst "
-                        "stretch is one extreme of a chaotic run and varies between seeds")
+    parser.add_argument(
+        "--stability-actions",
+        type=int,
+        default=1000,
+        help="random actions in the stability check (default 1000)",
+    )
+    parser.add_argument(
+        "--stability-seeds",
+        type=int,
+        default=1,
+        help="stability checks from seeds --seed, --seed + 1, ... (default 1): the worst "
+        "stretch is one extreme of a chaotic run and varies between seeds",
+    )
     for field, (kind, text) in PROBE_FLAGS.items():
-        parser.add_argument(f"--{field.replace('_', '-')}", dest=field, type=kind, default=...,
-                            help=f"probe: {text} (default: the object's)")
+        parser.add_argument(
+            f"--{field.replace('_', '-')}",
+            dest=field,
+            type=kind,
+            default=...,
+            help=f"probe: {text} (default: the object's)",
+        )
     args = parser.parse_args()
     if args.stability_seeds < 1:
         parser.error(f"--stability-seeds must be >= 1, got {args.stability_seeds}")
@@ -144,14 +171,18 @@ def main() -> None:
         for name, physics in PHYSICS.items():
             PHYSICS[name] = dataclasses.replace(physics, **overrides)
     objects = ["rope", "ring"] if args.object == "both" else [args.object]
-    lines = ["## gym_deformable benchmark", "",
-             f"`python scripts/benchmark_env.py {shlex.join(sys.argv[1:])}` on "
-             f"{platform.processor() or platform.machine()}, one core per run, 128 px images, "
-             "TinyRenderer.", "",
-             "| object | tasks | oracle success (<=20) | mean / median / min / max actions | "
-             "actions/s (step incl. arm + render) | reset s | end-to-end actions/s | "
-             "render ms | missed picks |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "## gym_deformable benchmark",
+        "",
+        f"`python scripts/benchmark_env.py {shlex.join(sys.argv[1:])}` on "
+        f"{platform.processor() or platform.machine()}, one core per run, 128 px images, "
+        "TinyRenderer.",
+        "",
+        "| object | tasks | oracle success (<=20) | mean / median / min / max actions | "
+        "actions/s (step incl. arm + render) | reset s | end-to-end actions/s | "
+        "render ms | missed picks |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     hists = []
     for obj in objects:
         r = run_oracle(obj, args.tasks, args.seed)
@@ -160,21 +191,33 @@ def main() -> None:
             f"| {obj} | {args.tasks} | {100 * r['success']:.1f} % | {lens.mean():.2f} / "
             f"{np.median(lens):.0f} / {lens.min()} / {lens.max()} | {r['actions_per_s']:.2f} | "
             f"{r['reset_s']:.2f} | {r['end_to_end_actions_per_s']:.2f} | "
-            f"{r['render_ms']:.1f} | {r['missed_picks']} |")
+            f"{r['render_ms']:.1f} | {r['missed_picks']} |"
+        )
         frac = float(np.mean((lens >= 4) & (lens <= 19)))
-        hists.append(f"Sequence lengths, {obj} ({100 * frac:.0f} % in 4-19):\n\n```\n"
-                     f"{histogram(r['lengths'])}\n```")
+        hists.append(
+            f"Sequence lengths, {obj} ({100 * frac:.0f} % in 4-19):\n\n```\n{histogram(r['lengths'])}\n```"
+        )
         print(f"[{obj}] done", flush=True)
-    lines += [""] + hists + ["", f"Stability, {args.stability_actions} random actions:", "",
-              "| object | seed | max constraint stretch (mm) | bead z range (mm) | NaN | off table | "
-              "actions/s (no rendering) |", "|---|---|---|---|---|---|---|"]
+    lines += (
+        [""]
+        + hists
+        + [
+            "",
+            f"Stability, {args.stability_actions} random actions:",
+            "",
+            "| object | seed | max constraint stretch (mm) | bead z range (mm) | NaN | off table | "
+            "actions/s (no rendering) |",
+            "|---|---|---|---|---|---|---|",
+        ]
+    )
     for obj in objects:
         for seed in range(args.seed, args.seed + args.stability_seeds):
             s = stability(obj, args.stability_actions, seed)
             lines.append(
                 f"| {obj} | {seed} | {1000 * s['stretch']:.2f} | {1000 * s['min_z']:.1f} .. "
                 f"{1000 * s['max_z']:.1f} | {s['nan']} | {s['off_table']} | "
-                f"{s['actions_per_s_state_only']:.2f} |")
+                f"{s['actions_per_s_state_only']:.2f} |"
+            )
         print(f"[{obj}] stability done", flush=True)
     print("\n".join(lines))
 

@@ -47,8 +47,13 @@ def main() -> None:
         shutil.rmtree(folder, ignore_errors=True)
         work = {
             obj: lerobot_runs.thread_capped(
-                held_out_success, checkpoint=args.policy_path, obj=obj, out=folder / obj,
-                eval_episodes=args.episodes, seed=args.seed, progress=False,
+                held_out_success,
+                checkpoint=args.policy_path,
+                obj=obj,
+                out=folder / obj,
+                eval_episodes=args.episodes,
+                seed=args.seed,
+                progress=False,
             )
             for obj in ENV_TASKS
         }

@@ -59,9 +59,17 @@ def main() -> None:
         shutil.rmtree(folder, ignore_errors=True)
         runs = {
             model: dict(
-                train_dir=folder / model, dataset_root=args.dataset_root, repo_id=args.repo_id,
-                episodes=episodes, steps=args.steps, batch_size=args.batch_size, seed=0,
-                policy_args=policy_args[model], log_freq=10, save_freq=args.steps, echo=False,
+                train_dir=folder / model,
+                dataset_root=args.dataset_root,
+                repo_id=args.repo_id,
+                episodes=episodes,
+                steps=args.steps,
+                batch_size=args.batch_size,
+                seed=0,
+                policy_args=policy_args[model],
+                log_freq=10,
+                save_freq=args.steps,
+                echo=False,
             )
             for model in ("graph_transporter", "baseline")
         }

@@ -50,8 +50,10 @@ def pair_runs(errors: dict[str, dict], resamples: int, seed: int) -> list[dict]:
         if single := sorted(obj for obj, ref in ref_errors.items() if len(set(ref["episode"])) < 2):
             raise ValueError(f"need frames from at least two episodes of {single} to test by episode")
         for obj, tests in paired_errors(run_errors, ref_errors, resamples, seed).items():
-            rows += [{"run": label, "reference": reference, "object": obj, "error": error, **test}
-                     for error, test in tests.items()]
+            rows += [
+                {"run": label, "reference": reference, "object": obj, "error": error, **test}
+                for error, test in tests.items()
+            ]
     return rows
 
 
@@ -61,19 +63,36 @@ def main(argv: list[str] | None = None) -> int:
         epilog="Prints one table; --output also keeps it as JSON.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("runs", nargs="+", type=_run, metavar="LABEL=PATH",
-                        help="checkpoints to measure, the first is the reference (at least two)")
-    parser.add_argument("--dataset.root", dest="root", type=Path, required=True,
-                        help="the LeRobotDataset written by graph-transporter generate")
+    parser.add_argument(
+        "runs",
+        nargs="+",
+        type=_run,
+        metavar="LABEL=PATH",
+        help="checkpoints to measure, the first is the reference (at least two)",
+    )
+    parser.add_argument(
+        "--dataset.root",
+        dest="root",
+        type=Path,
+        required=True,
+        help="the LeRobotDataset written by graph-transporter generate",
+    )
     parser.add_argument("--dataset.repo_id", dest="repo_id", required=True, help="its repo id")
-    parser.add_argument("--split", default="test", choices=("train", "val", "test"),
-                        help="frames to measure (default: test)")
-    parser.add_argument("--settings", action="append", type=labelled_overrides, default=[],
-                        metavar="LABEL:SETTINGS",
-                        help="inference settings of one run, e.g. graph:inference_masks=pick_only (default: "
-                        "each checkpoint's own)")
-    parser.add_argument("--resamples", type=int, default=10_000,
-                        help="bootstrap and sign-flip draws (default: 10000)")
+    parser.add_argument(
+        "--split", default="test", choices=("train", "val", "test"), help="frames to measure (default: test)"
+    )
+    parser.add_argument(
+        "--settings",
+        action="append",
+        type=labelled_overrides,
+        default=[],
+        metavar="LABEL:SETTINGS",
+        help="inference settings of one run, e.g. graph:inference_masks=pick_only (default: "
+        "each checkpoint's own)",
+    )
+    parser.add_argument(
+        "--resamples", type=int, default=10_000, help="bootstrap and sign-flip draws (default: 10000)"
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of those draws (default: 0)")
     parser.add_argument("--device", default="cpu", help="torch device of the checkpoints (default: cpu)")
     parser.add_argument("--output", type=Path, default=None, help="JSON file for the table (default: none)")
@@ -88,13 +107,15 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--settings for runs not given: {sorted(unknown)}")
 
     errors = {
-        label: frame_errors(path, args.root, args.repo_id, args.split, device=args.device,
-                            overrides=settings.get(label))
+        label: frame_errors(
+            path, args.root, args.repo_id, args.split, device=args.device, overrides=settings.get(label)
+        )
         for label, path in args.runs
     }
     rows = pair_runs(errors, args.resamples, args.seed)
-    print(f"Paired on the {args.split} frames (difference: run minus reference; "
-          "p: sign flips over episodes)\n")
+    print(
+        f"Paired on the {args.split} frames (difference: run minus reference; p: sign flips over episodes)\n"
+    )
     print("\n".join(PAIRED_ERROR_HEADER))
     for r in rows:
         print(paired_error_row(r["object"], r["error"], r["run"], r["reference"], r))

@@ -132,8 +132,10 @@ def main() -> None:
             mean = {obj: torch.stack(frames).mean(dim=0) for obj, frames in offsets.items()}
             for objects, kept in kept_batches:
                 _append(rows, objects, mean_offset_parts(kept, torch.stack([mean[o] for o in objects])))
-    means = {obj: {k: float(np.mean(v)) for k, v in cols.items()} | {"frames": len(cols["place_err"])}
-             for obj, cols in rows.items()}
+    means = {
+        obj: {k: float(np.mean(v)) for k, v in cols.items()} | {"frames": len(cols["place_err"])}
+        for obj, cols in rows.items()
+    }
     for obj, cols in means.items():
         print(f"## {obj} ({cols['frames']} frames)")
         for name, value in cols.items():

@@ -46,8 +46,13 @@ def rollout(actor: PolicyActor, env, seed: int) -> dict:
         missed += int(not info["pick_succeeded"])
         if solved:
             break
-    return {"seed": seed, "success": bool(info["is_success"]), "distances": distances, "missed_picks": missed,
-            "actions": actions}
+    return {
+        "seed": seed,
+        "success": bool(info["is_success"]),
+        "distances": distances,
+        "missed_picks": missed,
+        "actions": actions,
+    }
 
 
 def _distance_to_curve(points: np.ndarray, curve: np.ndarray, closed: bool) -> np.ndarray:
@@ -58,8 +63,9 @@ def _distance_to_curve(points: np.ndarray, curve: np.ndarray, closed: bool) -> n
     return np.linalg.norm(points[:, None] - (a[None] + t[..., None] * ab[None]), axis=-1).min(axis=1)
 
 
-def action_record(current: np.ndarray, goal: np.ndarray, is_ring: bool, action: np.ndarray,
-                  after: np.ndarray) -> dict:
+def action_record(
+    current: np.ndarray, goal: np.ndarray, is_ring: bool, action: np.ndarray, after: np.ndarray
+) -> dict:
     """One action against the truth, in cm: the bead nearest the pick, its error and rank among
     the beads' errors (best correspondence), the worst error, the place's distance from that bead's
     target and from the goal curve, the bead's error after, and whether the correspondence changed."""
@@ -95,7 +101,8 @@ def action_row(label: str, episodes: list[dict]) -> str:
     if not steps:
         return f"| {label} | 0 |" + " |" * len(ACTION_COLUMNS)
     cells = [
-        f"{np.mean([a[key] for a in steps]):.0%}" if key == "correspondence_changed"
+        f"{np.mean([a[key] for a in steps]):.0%}"
+        if key == "correspondence_changed"
         else f"{np.median([a[key] for a in steps]):.1f}"
         for key in ACTION_COLUMNS
     ]
@@ -147,10 +154,7 @@ def main(argv: list[str] | None = None) -> None:
 
     actor = PolicyActor(args.policy_path, InferenceOverrides.from_args(args))
     env = gym.make(f"gym_deformable/{args.task}", bead_colors=args.bead_colors)
-    episodes = [
-        rollout(actor, env, args.seed + k)
-        for k in tqdm(range(args.episodes), desc=args.task)
-    ]
+    episodes = [rollout(actor, env, args.seed + k) for k in tqdm(range(args.episodes), desc=args.task)]
     env.close()
     solved = [e for e in episodes if e["success"]]
     failed = [e for e in episodes if not e["success"]]

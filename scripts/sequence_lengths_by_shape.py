@@ -67,8 +67,13 @@ def tables(root: Path, split: str | None = None) -> str:
     lo, hi = IN_PAPER_RANGE
     head = f"| object | {{}} | episodes | mean actions | median | in {lo}..{hi} |\n|---|---|---|---|---|---|"
     return "\n".join(
-        [head.format("goal shape"), *length_rows(by_shape), "", head.format("crumpling moves"),
-         *length_rows(by_count)]
+        [
+            head.format("goal shape"),
+            *length_rows(by_shape),
+            "",
+            head.format("crumpling moves"),
+            *length_rows(by_count),
+        ]
     )
 
 

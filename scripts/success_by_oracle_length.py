@@ -98,8 +98,13 @@ def _in_bin(n: int | None, low: int | None, high: int | None) -> bool:
     return n is None if low is None else n is not None and low <= n <= high
 
 
-def length_table(groups: dict[str, list[dict]], bins: list[tuple[int, int]], by_shape: bool,
-                 default_seed: int = EVAL_SEED, keep: Path | None = None) -> str:
+def length_table(
+    groups: dict[str, list[dict]],
+    bins: list[tuple[int, int]],
+    by_shape: bool,
+    default_seed: int = EVAL_SEED,
+    keep: Path | None = None,
+) -> str:
     """Markdown: per object (and goal shape), each length bin's task count and each group's
     successes; then each group's mean oracle length over the tasks it solved and failed."""
     (first, first_runs), *others = groups.items()
@@ -130,8 +135,10 @@ def length_table(groups: dict[str, list[dict]], bins: list[tuple[int, int]], by_
                 pick = [i for i, n in enumerate(n_of) if shapes[i] == shape and _in_bin(n, low, high)]
                 if not pick:
                     continue
-                cells = [f"{sum(ok[obj][i] for i in pick)} ({sum(ok[obj][i] for i in pick) / len(pick):.0%})"
-                         for ok in solved.values()]
+                cells = [
+                    f"{sum(ok[obj][i] for i in pick)} ({sum(ok[obj][i] for i in pick) / len(pick):.0%})"
+                    for ok in solved.values()
+                ]
                 head = f"| {obj} |" + (f" {shape} |" if by_shape else "")
                 lines.append(f"{head} {name} | {len(pick)} | " + " | ".join(cells) + " |")
         for label, ok in solved.items():
@@ -148,15 +155,30 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("runs", nargs="+", metavar="LABEL=PATH[,PATH...]",
-                        help="evaluate's summary.json or a lerobot-eval folder; commas pool task sets")
-    parser.add_argument("--seed", type=int, default=EVAL_SEED,
-                        help=f"first task's seed for files that do not record one (default {EVAL_SEED})")
-    parser.add_argument("--bins", default="0-2,3-4,5-6,7-9,10-20",
-                        help="oracle-length bins, LOW-HIGH joined by commas (default 0-2,3-4,5-6,7-9,10-20)")
+    parser.add_argument(
+        "runs",
+        nargs="+",
+        metavar="LABEL=PATH[,PATH...]",
+        help="evaluate's summary.json or a lerobot-eval folder; commas pool task sets",
+    )
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=EVAL_SEED,
+        help=f"first task's seed for files that do not record one (default {EVAL_SEED})",
+    )
+    parser.add_argument(
+        "--bins",
+        default="0-2,3-4,5-6,7-9,10-20",
+        help="oracle-length bins, LOW-HIGH joined by commas (default 0-2,3-4,5-6,7-9,10-20)",
+    )
     parser.add_argument("--by-shape", action="store_true", help="the bins within each goal shape")
-    parser.add_argument("--keep", type=Path, default=None,
-                        help="JSON file to keep the oracle's lengths in and read them back from")
+    parser.add_argument(
+        "--keep",
+        type=Path,
+        default=None,
+        help="JSON file to keep the oracle's lengths in and read them back from",
+    )
     args = parser.parse_args()
     try:
         bins = parse_bins(args.bins)

@@ -94,14 +94,29 @@ def test_main_measures_every_run_on_one_split_and_prints_each_pair(tmp_path, mon
 
     monkeypatch.setattr(script, "frame_errors", fake_frame_errors)
     out = tmp_path / "pairs.json"
-    assert script.main([f"a={tmp_path / 'a'}", f"b={tmp_path / 'b'}", f"--dataset.root={tmp_path}",
-                        "--dataset.repo_id=x/y", "--split=val", "--settings=b:place_source=chain",
-                        "--resamples=200", f"--output={out}"]) == 0
+    assert (
+        script.main(
+            [
+                f"a={tmp_path / 'a'}",
+                f"b={tmp_path / 'b'}",
+                f"--dataset.root={tmp_path}",
+                "--dataset.repo_id=x/y",
+                "--split=val",
+                "--settings=b:place_source=chain",
+                "--resamples=200",
+                f"--output={out}",
+            ]
+        )
+        == 0
+    )
     assert [(name, split) for name, split, _ in calls] == [("a", "val"), ("b", "val")]
     assert calls[0][2] is None and calls[1][2].place_source == "chain"
     rows, printed = json.loads(out.read_text())["rows"], capsys.readouterr().out
     assert [(r["object"], r["error"]) for r in rows] == [
-        ("rope", "e_pick"), ("rope", "e_place"), ("ring", "e_pick"), ("ring", "e_place")
+        ("rope", "e_pick"),
+        ("rope", "e_place"),
+        ("ring", "e_pick"),
+        ("ring", "e_place"),
     ]
     for r in rows:
         expected = -0.02 if r["error"] == "e_pick" else 0.0

@@ -151,9 +151,26 @@ def test_goal_shapes_make_a_dataset_of_those_goals_alone(tmp_path):
     from lerobot_graph_transporter.hub import dataset_card_kwargs
 
     root = tmp_path / "n_goals"
-    args = ["generate", "--root", str(root), "--repo-id", "test/n_goals", "--objects", "rope",
-            "--goal-shapes", "N", "--tasks-per-object", "2", "--val-fraction", "0", "--test-fraction", "0",
-            "--seed", "5", "--no-progress"]
+    args = [
+        "generate",
+        "--root",
+        str(root),
+        "--repo-id",
+        "test/n_goals",
+        "--objects",
+        "rope",
+        "--goal-shapes",
+        "N",
+        "--tasks-per-object",
+        "2",
+        "--val-fraction",
+        "0",
+        "--test-fraction",
+        "0",
+        "--seed",
+        "5",
+        "--no-progress",
+    ]
     assert cli_main(args) == 0
     sidecar = load_sidecar(root)
     assert sidecar["plan"]["goal_shapes"] == ["N"]
@@ -329,7 +346,9 @@ def test_shards_merge_with_lerobots_aggregation(tmp_path, tiny_plan, tiny_datase
     two = tmp_path / "merged_two_builds"
     assert cli_main(["merge", str(a), str(b), "--root", str(two), "--repo-id", "test/two"]) == 0
     assert load_sidecar(two)["simulation_fingerprints"] == [
-        *load_sidecar(a)["simulation_fingerprints"], "f" * 16]
+        *load_sidecar(a)["simulation_fingerprints"],
+        "f" * 16,
+    ]
     from lerobot_graph_transporter.demonstrations.generate import merge
 
     overlapping = tmp_path / "shard_overlap"
@@ -341,8 +360,14 @@ def test_shards_merge_with_lerobots_aggregation(tmp_path, tiny_plan, tiny_datase
     from dataclasses import replace
 
     n_goals = tmp_path / "n_goals"
-    generate(n_goals, TINY_REPO_ID, replace(tiny_plan, objects=("rope",), goal_shapes=("N",), seed=9),
-             workers=1, task_range="0:1", progress=False)
+    generate(
+        n_goals,
+        TINY_REPO_ID,
+        replace(tiny_plan, objects=("rope",), goal_shapes=("N",), seed=9),
+        workers=1,
+        task_range="0:1",
+        progress=False,
+    )
     again = tmp_path / "merged_again"
     merge([merged, n_goals], again, "test/merged_again")
     sidecar = load_sidecar(again)
@@ -400,8 +425,22 @@ def test_hue_beads_make_the_same_episodes_in_other_colours(tmp_path, tiny_datase
     from lerobot_graph_transporter.demonstrations.generate import dataset_bead_colors, merge
 
     root = tmp_path / "hue"
-    args = ["generate", "--root", str(root), "--repo-id", TINY_REPO_ID, "--tasks-per-object", "3",
-            "--seed", "123", "--bead-colors", "hue", "--workers", "2", "--no-progress"]
+    args = [
+        "generate",
+        "--root",
+        str(root),
+        "--repo-id",
+        TINY_REPO_ID,
+        "--tasks-per-object",
+        "3",
+        "--seed",
+        "123",
+        "--bead-colors",
+        "hue",
+        "--workers",
+        "2",
+        "--no-progress",
+    ]
     assert cli_main(args) == 0
     sidecar = load_sidecar(root)
     assert sidecar["plan"]["bead_colors"] == "hue" and "bead_colors" not in load_sidecar(tiny_dataset)["plan"]

@@ -1,6 +1,5 @@
 """scripts/diagnose_rollouts.py: each action scored against the simulator's bead correspondence."""
 
-
 import json
 
 import numpy as np
@@ -48,8 +47,20 @@ def test_the_script_rolls_a_checkpoint_out_from_the_seed_given(trained, tmp_path
     script = _script()
     ckpt = trained / "checkpoints" / "last" / "pretrained_model"
     out = tmp_path / "traces.json"
-    script.main(["--policy.path", str(ckpt), "--task", "Rope-v0", "--episodes", "1", "--seed", "5",
-                 "--output", str(out)])
+    script.main(
+        [
+            "--policy.path",
+            str(ckpt),
+            "--task",
+            "Rope-v0",
+            "--episodes",
+            "1",
+            "--seed",
+            "5",
+            "--output",
+            str(out),
+        ]
+    )
     (episode,) = json.loads(out.read_text())
     env = gym.make("gym_deformable/Rope-v0", disable_env_checker=True)
     _, info = env.reset(seed=5)
@@ -74,8 +85,22 @@ def test_the_script_renders_the_beads_as_asked(trained, tmp_path, monkeypatch):
     monkeypatch.setattr(gym, "make", recording_make)
     ckpt = trained / "checkpoints" / "last" / "pretrained_model"
     out = tmp_path / "traces.json"
-    script.main(["--policy.path", str(ckpt), "--task", "Rope-v0", "--episodes", "1", "--seed", "5",
-                 "--bead-colors", "hue", "--output", str(out)])
+    script.main(
+        [
+            "--policy.path",
+            str(ckpt),
+            "--task",
+            "Rope-v0",
+            "--episodes",
+            "1",
+            "--seed",
+            "5",
+            "--bead-colors",
+            "hue",
+            "--output",
+            str(out),
+        ]
+    )
     assert [env.unwrapped.bead_colors for env in made] == ["hue"]
     (episode,) = json.loads(out.read_text())
     plain = make("gym_deformable/Rope-v0", disable_env_checker=True)

@@ -59,8 +59,10 @@ def test_plain_flags_work_without_a_config_file(tiny_dataset, tmp_path):
     [
         (["--policy.num_keypoints=0"], "GraphTransporterConfig: num_keypoints must be a positive integer"),
         (["--env.type=deformable", "--env.task=Rope-v9"], "DeformableEnvConfig: --env.task must be one of"),
-        (["--env.type=deformable", "--env.task=RopeRing-v0", "--env.goal_shapes=[N]"],
-         "DeformableEnvConfig: goal shapes must be a non-empty subset of the rope ring's"),
+        (
+            ["--env.type=deformable", "--env.task=RopeRing-v0", "--env.goal_shapes=[N]"],
+            "DeformableEnvConfig: goal shapes must be a non-empty subset of the rope ring's",
+        ),
     ],
 )
 def test_lerobot_train_says_which_value_is_invalid(tmp_path, flags, reason):
@@ -149,8 +151,18 @@ def test_imitation_command_prints_each_goal_shape(trained, tiny_dataset, tmp_pat
 
     ckpt = trained / "checkpoints" / "last" / "pretrained_model"
     out = tmp_path / "errors.json"
-    assert cli_main(["imitation", f"--policy.path={ckpt}", f"--dataset.root={tiny_dataset}",
-                     f"--dataset.repo_id={TINY_REPO_ID}", f"--output={out}"]) == 0
+    assert (
+        cli_main(
+            [
+                "imitation",
+                f"--policy.path={ckpt}",
+                f"--dataset.root={tiny_dataset}",
+                f"--dataset.repo_id={TINY_REPO_ID}",
+                f"--output={out}",
+            ]
+        )
+        == 0
+    )
     printed, errors = capsys.readouterr().out, json.loads(out.read_text())
     for obj, e in errors.items():
         assert f"| {obj} | all | {e['e_pick']:.3f} | {e['e_place']:.3f} | {e['n_frames']} |" in printed
@@ -185,8 +197,13 @@ def test_resume_continues_a_run(trained, tiny_dataset):
 def _tiny_run(tiny_dataset, **overrides) -> dict:
     """``lerobot_runs.train`` arguments for 4 quiet steps on the tiny data's first two episodes."""
     args = dict(
-        dataset_root=tiny_dataset, repo_id=TINY_REPO_ID, episodes=[0, 1], steps=4, batch_size=2,
-        echo=False, num_workers=0,
+        dataset_root=tiny_dataset,
+        repo_id=TINY_REPO_ID,
+        episodes=[0, 1],
+        steps=4,
+        batch_size=2,
+        echo=False,
+        num_workers=0,
     )
     return {**args, **overrides}
 
@@ -533,8 +550,13 @@ def test_evaluate_goal_shapes_draws_other_tasks_into_their_own_folders(tmp_path,
 
     commands = _faked_eval_commands(monkeypatch)
     ckpt = _checkpoint_files(tmp_path / "ckpt")
-    args = ["evaluate", f"--policy.path={ckpt}", f"--output-dir={tmp_path}", "--eval-episodes=2",
-            "--no-imitation"]
+    args = [
+        "evaluate",
+        f"--policy.path={ckpt}",
+        f"--output-dir={tmp_path}",
+        "--eval-episodes=2",
+        "--no-imitation",
+    ]
     assert cli_main([*args, "--objects", "rope"]) == 0
     assert not any(a.startswith("--env.goal_shapes") for a in commands[-1])
     assert cli_main([*args, "--objects", "rope", "--goal-shapes", "V", "N"]) == 0
@@ -585,8 +607,15 @@ def test_evaluate_bead_colors_follow_the_dataset_into_their_own_folders(tmp_path
 
     commands = _faked_eval_commands(monkeypatch)
     ckpt = _checkpoint_files(tmp_path / "ckpt")
-    args = ["evaluate", f"--policy.path={ckpt}", f"--output-dir={tmp_path}", "--eval-episodes=2",
-            "--no-imitation", "--objects", "rope"]
+    args = [
+        "evaluate",
+        f"--policy.path={ckpt}",
+        f"--output-dir={tmp_path}",
+        "--eval-episodes=2",
+        "--no-imitation",
+        "--objects",
+        "rope",
+    ]
     assert cli_main(args) == 0
     assert not any(a.startswith("--env.bead_colors") for a in commands[-1])
     assert cli_main([*args, "--bead-colors", "hue"]) == 0
@@ -631,8 +660,9 @@ def _fake_dataset(folder: Path, seeds: list[int]) -> Path:
     """A dataset's sidecar alone (what ``generate.dataset_digest`` reads): one rope test episode per seed."""
     from lerobot_graph_transporter.demonstrations.generate import SIDECAR
 
-    episodes = [{"episode_index": i, "object": "rope", "split": "test", "seed": seed}
-                for i, seed in enumerate(seeds)]
+    episodes = [
+        {"episode_index": i, "object": "rope", "split": "test", "seed": seed} for i, seed in enumerate(seeds)
+    ]
     (folder / SIDECAR).parent.mkdir(parents=True)
     (folder / SIDECAR).write_text(json.dumps({"plan": {}, "episodes": episodes}))
     return folder
@@ -659,8 +689,20 @@ def test_compare_pairs_the_imitation_errors_kept_beside_each_evaluation(tmp_path
     for name in picks:
         ckpt = _checkpoint_files(tmp_path / name)
         out = tmp_path / "eval" / name
-        assert cli_main(["evaluate", f"--policy.path={ckpt}", f"--dataset.root={data}", f"--output-dir={out}",
-                         "--eval-episodes=2", "--objects", "rope"]) == 0
+        assert (
+            cli_main(
+                [
+                    "evaluate",
+                    f"--policy.path={ckpt}",
+                    f"--dataset.root={data}",
+                    f"--output-dir={out}",
+                    "--eval-episodes=2",
+                    "--objects",
+                    "rope",
+                ]
+            )
+            == 0
+        )
     mine = tmp_path / "eval" / "mine"
     summary = json.loads((mine / "summary.json").read_text())
     assert summary["imitation_cache"] == "imitation_test.json"
@@ -681,8 +723,20 @@ def test_compare_pairs_the_imitation_errors_kept_beside_each_evaluation(tmp_path
     assert "Imitation error paired" not in captured.out
     assert "mine: no imitation errors paired, mine has no per-frame errors kept" in captured.err
     # evaluated again: the errors already there are kept as they are (no second measurement)
-    assert cli_main(["evaluate", f"--policy.path={tmp_path / 'mine'}", f"--dataset.root={data}",
-                     f"--output-dir={mine}", "--eval-episodes=2", "--objects", "rope"]) == 0
+    assert (
+        cli_main(
+            [
+                "evaluate",
+                f"--policy.path={tmp_path / 'mine'}",
+                f"--dataset.root={data}",
+                f"--output-dir={mine}",
+                "--eval-episodes=2",
+                "--objects",
+                "rope",
+            ]
+        )
+        == 0
+    )
     assert not (mine / "imitation_test.frames.json").exists()
     (mine / "imitation_test.frames.json").write_text(json.dumps(fake_frames(mine, data, "local/x", "test")))
     record = tmp_path / "eval" / "ref" / "imitation_test.dataset.json"
@@ -721,8 +775,17 @@ def test_evaluate_never_reads_one_datasets_imitation_error_as_anothers(tmp_path,
     out = tmp_path / "out"
 
     def evaluate(data: Path) -> int:
-        return cli_main(["evaluate", f"--policy.path={ckpt}", f"--dataset.root={data}", f"--output-dir={out}",
-                         "--eval-episodes=2", "--objects", "rope"])
+        return cli_main(
+            [
+                "evaluate",
+                f"--policy.path={ckpt}",
+                f"--dataset.root={data}",
+                f"--output-dir={out}",
+                "--eval-episodes=2",
+                "--objects",
+                "rope",
+            ]
+        )
 
     assert evaluate(first) == 0 and measured == [first]
     record = json.loads((out / "imitation_test.dataset.json").read_text())
@@ -754,8 +817,14 @@ def test_evaluate_reports_the_success_per_goal_shape_of_each_task(tmp_path, monk
 
     monkeypatch.setattr(lerobot_runs, "_run_logged", lambda cmd, *args, **kwargs: _fake_eval_info(cmd))
     ckpt = _checkpoint_files(tmp_path / "ckpt")
-    args = ["evaluate", f"--policy.path={ckpt}", f"--output-dir={tmp_path}", "--eval-episodes=2",
-            "--no-imitation", "--seed=7"]
+    args = [
+        "evaluate",
+        f"--policy.path={ckpt}",
+        f"--output-dir={tmp_path}",
+        "--eval-episodes=2",
+        "--no-imitation",
+        "--seed=7",
+    ]
     here = simulation_fingerprint()
     assert cli_main(args) == 0
     printed = capsys.readouterr().out
@@ -776,13 +845,23 @@ def test_evaluate_reports_the_success_per_goal_shape_of_each_task(tmp_path, monk
             assert (by_shape[shape]["n_tasks"], by_shape[shape]["successes"]) == (tasks, solved)
             assert f"| {obj} | {shape} | {solved} / {tasks} |" in printed
         beside = json.loads((tmp_path / "eval" / obj / EPISODE_SHAPES_FILE).read_text())
-        assert beside == {"seed": 7, "n_tasks": 2, "goal_shapes": None, "simulation_fingerprint": here,
-                          "shapes": shapes}
+        assert beside == {
+            "seed": 7,
+            "n_tasks": 2,
+            "goal_shapes": None,
+            "simulation_fingerprint": here,
+            "shapes": shapes,
+        }
     # read back, not drawn again: planted shapes come back; a record of other tasks, or one drawn
     # by another simulation build, is not used
     record = tmp_path / "eval" / "rope" / EPISODE_SHAPES_FILE
-    planted = {"seed": 7, "n_tasks": 2, "goal_shapes": None, "simulation_fingerprint": here,
-               "shapes": ["N", "N"]}
+    planted = {
+        "seed": 7,
+        "n_tasks": 2,
+        "goal_shapes": None,
+        "simulation_fingerprint": here,
+        "shapes": ["N", "N"],
+    }
     record.write_text(json.dumps(planted))
     assert cli_main(args) == 0
     rope = json.loads((tmp_path / "summary.json").read_text())["rope"]
@@ -873,12 +952,20 @@ def test_evaluate_goal_shapes_measures_the_imitation_error_on_those_shapes_frame
 
     def fake_imitation(*args, **kwargs):
         calls.append(kwargs)
-        by_shape = {"N": {"e_pick": 0.3, "e_place": 0.4, "n_frames": 1},
-                    "V": {"e_pick": 0.1, "e_place": 0.1, "n_frames": 3},
-                    "line": {"e_pick": 0.0, "e_place": 0.0, "n_frames": 4}}
-        return {"rope": {"e_pick": 0.075, "e_place": 0.0875, "n_frames": 8, "by_shape": by_shape},
-                "ring": {"e_pick": 0.2, "e_place": 0.2, "n_frames": 2,
-                         "by_shape": {"circle": {"e_pick": 0.2, "e_place": 0.2, "n_frames": 2}}}}
+        by_shape = {
+            "N": {"e_pick": 0.3, "e_place": 0.4, "n_frames": 1},
+            "V": {"e_pick": 0.1, "e_place": 0.1, "n_frames": 3},
+            "line": {"e_pick": 0.0, "e_place": 0.0, "n_frames": 4},
+        }
+        return {
+            "rope": {"e_pick": 0.075, "e_place": 0.0875, "n_frames": 8, "by_shape": by_shape},
+            "ring": {
+                "e_pick": 0.2,
+                "e_place": 0.2,
+                "n_frames": 2,
+                "by_shape": {"circle": {"e_pick": 0.2, "e_place": 0.2, "n_frames": 2}},
+            },
+        }
 
     def fake_run_logged(cmd, log_path, echo, threads=None, label="", progress=None):
         _fake_eval_info(cmd)
@@ -889,8 +976,15 @@ def test_evaluate_goal_shapes_measures_the_imitation_error_on_those_shapes_frame
     # a cache written before errors per shape existed
     old_cache = {"rope": {"e_pick": 0.5, "e_place": 0.5, "n_frames": 8}}
     (tmp_path / "imitation_test.json").write_text(json.dumps(old_cache))
-    args = ["evaluate", f"--policy.path={ckpt}", "--dataset.root=data", f"--output-dir={tmp_path}",
-            "--eval-episodes=2", "--objects", "rope"]
+    args = [
+        "evaluate",
+        f"--policy.path={ckpt}",
+        "--dataset.root=data",
+        f"--output-dir={tmp_path}",
+        "--eval-episodes=2",
+        "--objects",
+        "rope",
+    ]
     assert cli_main([*args, "--goal-shapes", "N", "V"]) == 0
     assert len(calls) == 1  # the old cache lacked the shapes' errors
     rope = json.loads((tmp_path / "summary_goal_shapes_V_N.json").read_text())["rope"]
@@ -928,8 +1022,13 @@ def test_echoed_training_lines_say_their_exact_step_and_the_time_left(tmp_path, 
     line = "print('INFO step:{} loss:1.0 updt_s:1.100 data_s:0.100')"
     probe = "; ".join(line.format(step) for step in ("2K", "2K", "2K", "3K"))
     schedule = lerobot_runs.TrainingSchedule(first_step=1000, steps=3000, log_freq=500)
-    lerobot_runs._run_logged([sys.executable, "-c", probe], tmp_path / "t.log", echo=True, label="graph",
-                             progress=lerobot_runs.training_progress(schedule))
+    lerobot_runs._run_logged(
+        [sys.executable, "-c", probe],
+        tmp_path / "t.log",
+        echo=True,
+        label="graph",
+        progress=lerobot_runs.training_progress(schedule),
+    )
     notes = [line.split("data_s:0.100")[1] for line in capsys.readouterr().out.splitlines()]
     assert notes == [  # none on the first line (start-up); then 1,000 steps left at 1.2 s: 20 min,
         " (step 1500 of 3000)",  # then 10 min; none at the end
@@ -938,26 +1037,42 @@ def test_echoed_training_lines_say_their_exact_step_and_the_time_left(tmp_path, 
         " (step 3000 of 3000)",
     ]
     assert schedule.note(2, "step:2K loss:1.0 updt_s:0.6 data_s:0.0") == (
-        " (step 2000 of 3000, about 10 min left)")
+        " (step 2000 of 3000, about 10 min left)"
+    )
     assert lerobot_runs.TrainingSchedule(0, 20000, 100).note(2, "updt_s:1.0") == (
-        " (step 200 of 20000, about 5 h 30 min left)")  # 19,800 s
+        " (step 200 of 20000, about 5 h 30 min left)"
+    )  # 19,800 s
 
 
 def test_echoed_eval_lines_show_the_batch_bar_each_tenth_and_the_finished_bar_once(tmp_path, capsys):
     """lerobot-eval's tqdm bar is redrawn in place with carriage returns: the echo makes lines of
     it, one each time another tenth of the batches is done (every batch of 4 here), none for the
     start, the redraws or tqdm's closing redraw of the finished bar."""
-    frames = [(0, "?", ""), (0, "?", "100.0"), (1, "00:03", "100.0"), (1, "00:03", "100.0"),
-              (2, "00:02", "50.0"), (3, "00:01", "33.3"), (4, "00:00", "50.0"), (4, "00:00", "50.0")]
+    frames = [
+        (0, "?", ""),
+        (0, "?", "100.0"),
+        (1, "00:03", "100.0"),
+        (1, "00:03", "100.0"),
+        (2, "00:02", "50.0"),
+        (3, "00:01", "33.3"),
+        (4, "00:00", "50.0"),
+        (4, "00:00", "50.0"),
+    ]
     bars = "".join(
         f"Stepping through eval batches: {25 * d}%|##| {d}/4 [00:0{d}<{left}, 1.00s/it"
-        + (f", running_success_rate={rate}%" if rate else "") + "]\r"
+        + (f", running_success_rate={rate}%" if rate else "")
+        + "]\r"
         for d, left, rate in frames
     )
     probe = f"import sys; sys.stdout.write({bars!r}); print('INFO step:1 is not a training line here')"
     log = tmp_path / "rope.log"
-    lerobot_runs._run_logged([sys.executable, "-c", probe], log, echo=True, label="graph_transporter/rope",
-                             progress=lerobot_runs.eval_progress())
+    lerobot_runs._run_logged(
+        [sys.executable, "-c", probe],
+        log,
+        echo=True,
+        label="graph_transporter/rope",
+        progress=lerobot_runs.eval_progress(),
+    )
     prefix = "    [graph_transporter/rope] lerobot-eval: batch"
     assert capsys.readouterr().out.splitlines() == [
         f"{prefix} 1 of 4, success so far 100.0 %, 00:01 spent, about 00:03 left",

@@ -14,8 +14,7 @@ from gym_deformable.state import unpack_environment_state
 from gym_deformable.tasks import ROPE_SHAPES, ring_template, rope_template
 from gymnasium.utils.env_checker import check_env
 
-INFO_KEYS = {"is_success", "distance", "distance_px", "pick_succeeded", "action_clipped",
-             "n_actions"}
+INFO_KEYS = {"is_success", "distance", "distance_px", "pick_succeeded", "action_clipped", "n_actions"}
 
 
 @pytest.fixture(scope="module")
@@ -33,8 +32,7 @@ def ring_env() -> Iterator[DeformableEnv]:
 
 
 def test_constructor_validates_arguments() -> None:
-    for kwargs in ({"object": "cloth"}, {"obs_type": "rgb"}, {"render_mode": "human"},
-                   {"image_size": 3}):
+    for kwargs in ({"object": "cloth"}, {"obs_type": "rgb"}, {"render_mode": "human"}, {"image_size": 3}):
         with pytest.raises(ValueError):
             DeformableEnv(**kwargs)
 
@@ -151,14 +149,18 @@ def test_reset_with_options(ring_env: DeformableEnv) -> None:
     assert info["distance_px"] == pytest.approx(info["distance"] / 0.001644)
     # Goal only: initial is sampled (crumpled) around it.
     obs, info = ring_env.reset(seed=1, options={"goal_xy": goal})
-    np.testing.assert_allclose(unpack_environment_state(obs["environment_state"])[1], goal,
-                               atol=3e-3)
+    np.testing.assert_allclose(unpack_environment_state(obs["environment_state"])[1], goal, atol=3e-3)
     assert info["distance"] > 0.02
     # Solved from the start when initial == goal (reversed order counts too).
     _, info = ring_env.reset(seed=2, options={"initial_xy": goal[::-1], "goal_xy": goal})
     assert info["is_success"]
-    for bad in ({"goal_xy": goal[:5]}, {"goal_xy": goal + 1.0}, {"initial_xy": goal * 2.0},
-                {"goal_xy": np.full((32, 2), np.nan)}, {"typo": goal}):
+    for bad in (
+        {"goal_xy": goal[:5]},
+        {"goal_xy": goal + 1.0},
+        {"initial_xy": goal * 2.0},
+        {"goal_xy": np.full((32, 2), np.nan)},
+        {"typo": goal},
+    ):
         with pytest.raises(ValueError):
             ring_env.reset(seed=0, options=bad)
 
@@ -266,10 +268,19 @@ def test_chain_physics_is_per_object(rope_env: DeformableEnv, ring_env: Deformab
         assert bead[1] == pytest.approx(physics.bead_friction)
         force = p.getConstraintInfo(env.chain.constraints[0], physicsClientId=env.client)[10]
         assert force == pytest.approx(physics.constraint_max_force)
-    for bad in ({"bead_friction": 0.0}, {"table_friction": -1.0}, {"lift_height": 0.0},
-                {"lift_height": 0.5}, {"bead_half_height": 0.0}, {"bead_half_height": 0.01},
-                {"solver_iterations": 0}, {"constraint_max_force": 0.0}, {"relax_friction": 0.0},
-                {"relax_tolerance": -0.001}, {"relax_max_steps": 5}):
+    for bad in (
+        {"bead_friction": 0.0},
+        {"table_friction": -1.0},
+        {"lift_height": 0.0},
+        {"lift_height": 0.5},
+        {"bead_half_height": 0.0},
+        {"bead_half_height": 0.01},
+        {"solver_iterations": 0},
+        {"constraint_max_force": 0.0},
+        {"relax_friction": 0.0},
+        {"relax_tolerance": -0.001},
+        {"relax_max_steps": 5},
+    ):
         kwargs = {"bead_friction": 1.0, "table_friction": 1.0, "lift_height": 0.02} | bad
         with pytest.raises(ValueError):
             ChainPhysics(**kwargs)

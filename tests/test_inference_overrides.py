@@ -94,7 +94,9 @@ def test_labelled_overrides_parse_one_runs_settings_and_refuse_other_labels():
     from lerobot_graph_transporter.inference_overrides import labelled_overrides
 
     assert labelled_overrides("graph:--policy.inference_masks=pick_only,pick_prior=chain") == (
-        "graph", InferenceOverrides(inference_masks="pick_only", pick_prior="chain"))
+        "graph",
+        InferenceOverrides(inference_masks="pick_only", pick_prior="chain"),
+    )
     assert labelled_overrides("baseline:chain_links=hue", "MODEL", ("baseline",))[0] == "baseline"
     with pytest.raises(argparse.ArgumentTypeError, match="not MODEL:name=value,... with MODEL one of a, b"):
         labelled_overrides("c:chain_links=hue", "MODEL", ("a", "b"))

@@ -13,9 +13,7 @@ from lerobot_graph_transporter.model.keypoints import keypoints_to_pixels, pixel
 
 def _rotation(angles: list[float]) -> torch.Tensor:
     a = torch.tensor(angles)
-    return torch.stack(
-        [torch.stack([a.cos(), -a.sin()], -1), torch.stack([a.sin(), a.cos()], -1)], -2
-    )
+    return torch.stack([torch.stack([a.cos(), -a.sin()], -1), torch.stack([a.sin(), a.cos()], -1)], -2)
 
 
 def test_identity_changes_nothing():

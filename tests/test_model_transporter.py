@@ -125,8 +125,7 @@ def _inputs(b, size=32, k=8, seed=0):
 
 def _small(use_graph=True, seed=0, **kw):
     torch.manual_seed(seed)
-    args = dict(num_keypoints=8, crop_size=8, fcn_width=8, fcn_depth=2, gcn_hidden=16,
-                use_graph=use_graph)
+    args = dict(num_keypoints=8, crop_size=8, fcn_width=8, fcn_depth=2, gcn_hidden=16, use_graph=use_graph)
     args.update(kw)
     return GraphTransporterNet(**args)
 
@@ -310,8 +309,9 @@ def test_determinism():
 def test_overfit_four_frames(use_graph):
     torch.manual_seed(0)
     size, k, n = 64, 8, 4
-    net = GraphTransporterNet(num_keypoints=k, crop_size=16, fcn_width=8, fcn_depth=3,
-                              gcn_hidden=16, use_graph=use_graph)
+    net = GraphTransporterNet(
+        num_keypoints=k, crop_size=16, fcn_width=8, fcn_depth=3, gcn_hidden=16, use_graph=use_graph
+    )
     g = torch.Generator().manual_seed(1)
     cur, goal = torch.rand(n, 3, size, size, generator=g), torch.rand(n, 3, size, size, generator=g)
     kpc = torch.rand(n, k, 2, generator=g) * 1.6 - 0.8

@@ -67,7 +67,10 @@ def test_bootstrap_refuses_to_start_an_install_without_disk_space(tmp_path):
     env = {**os.environ, "GT_VENV": str(venv), "GT_MIN_FREE_GB": str(10**9)}  # an exabyte
     done = subprocess.run(
         ["bash", str(ROOT / "scripts" / "bootstrap.sh"), "test"],
-        env=env, capture_output=True, text=True, timeout=60,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     assert done.returncode == 1
     assert "MB free under" in done.stderr and "GT_MIN_FREE_GB" in done.stderr

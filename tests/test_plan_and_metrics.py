@@ -294,8 +294,12 @@ def test_results_markdown_pairs_models_task_by_task():
     results = _fake_results()
     graph = [True] * 9 + [False]
     results["graph_transporter"]["rope"]["episode_successes"] = graph
-    results["baseline"]["rope"] = {"success_rate": 0.3, "n_tasks": 10, "successes": 3,
-                                   "episode_successes": [True] * 2 + [False] * 7 + [True]}
+    results["baseline"]["rope"] = {
+        "success_rate": 0.3,
+        "n_tasks": 10,
+        "successes": 3,
+        "episode_successes": [True] * 2 + [False] * 7 + [True],
+    }
     md = results_markdown(results, {})
     assert "## Paired against Graph-Transporter" in md
     p = mcnemar_exact_p(1, 7)
@@ -330,8 +334,15 @@ def test_results_pair_each_rows_imitation_errors_with_graph_transporters():
     graph = _frames([0.02] * 8, [0.05] * 8, episodes)
     baseline = _frames([0.03] * 8, [0.05, 0.04] * 4, episodes)
     results = _fake_results()
-    add_paired_errors(results, {"graph_transporter": {"rope": graph}, "baseline": {"rope": baseline},
-                                "baseline_tta_rotations": None}, resamples=2000)
+    add_paired_errors(
+        results,
+        {
+            "graph_transporter": {"rope": graph},
+            "baseline": {"rope": baseline},
+            "baseline_tta_rotations": None,
+        },
+        resamples=2000,
+    )
     assert PAIRED_ERRORS not in results["graph_transporter"]["rope"]  # not against itself
     assert "ring" not in results["baseline"] and "baseline_tta_rotations" not in results
     entry = results_json(results)["baseline"]["rope"][PAIRED_ERRORS]
@@ -343,8 +354,10 @@ def test_results_pair_each_rows_imitation_errors_with_graph_transporters():
     md = results_markdown(results, {})
     assert "## Imitation error paired against Graph-Transporter (the same test frames)" in md
     pick, place = entry["e_pick"], entry["e_place"]
-    assert (f"| Transporter without graph | rope | +0.0100 (+0.0100 to +0.0100) | {pick['p_value']:.3f} | "
-            f"-0.0050 (-0.0050 to -0.0050) | {place['p_value']:.3f} | 8 / 4 |") in md
+    assert (
+        f"| Transporter without graph | rope | +0.0100 (+0.0100 to +0.0100) | {pick['p_value']:.3f} | "
+        f"-0.0050 (-0.0050 to -0.0050) | {place['p_value']:.3f} | 8 / 4 |"
+    ) in md
     # without per-frame errors of Graph-Transporter there is nothing to pair with
     unpaired = _fake_results()
     add_paired_errors(unpaired, {"graph_transporter": None, "baseline": {"rope": baseline}})
@@ -463,14 +476,20 @@ def _stub_reproduce_stages(monkeypatch) -> tuple:
     report = SimpleNamespace(already_complete=True, summary=lambda: "reused")
     monkeypatch.setattr(reproduce_module, "generate", lambda *a, **k: report)
     monkeypatch.setattr(reproduce_module, "episodes_of", lambda root, split: [0, 1])
-    detector = {"policy_flags": ["--policy.detector_path=d"],
-                "val": {"bead_coverage": 0.9, "keypoint_precision": 0.9}}
+    detector = {
+        "policy_flags": ["--policy.detector_path=d"],
+        "val": {"bead_coverage": 0.9, "keypoint_precision": 0.9},
+    }
     monkeypatch.setattr(reproduce_module, "pretrain_detector", lambda *a, **k: detector)
     trained = []
     monkeypatch.setattr(reproduce_module.lerobot_runs, "trained_steps", lambda run: 0)
-    monkeypatch.setattr(reproduce_module.lerobot_runs, "train",
-                        lambda train_dir, **k: trained.append((train_dir.name, k["threads"]))
-                        or train_dir / "pretrained_model")
+    monkeypatch.setattr(
+        reproduce_module.lerobot_runs,
+        "train",
+        lambda train_dir, **k: (
+            trained.append((train_dir.name, k["threads"])) or train_dir / "pretrained_model"
+        ),
+    )
     monkeypatch.setattr(reproduce_module.figures, "make_all", lambda *a, **k: [])
     return reproduce_module, trained
 
@@ -489,8 +508,13 @@ def _fake_measurements(monkeypatch, reproduce_module, solved_for) -> tuple[list,
     def held_out(checkpoint, obj, out, overrides, threads, **kw):
         runs.append((out.parent.name, obj, threads))
         solved = solved_for(overrides)
-        return {"success_rate": sum(solved) / len(solved), "n_tasks": len(solved), "successes": sum(solved),
-                "episode_successes": solved, "mean_actions_successful": 5.0}
+        return {
+            "success_rate": sum(solved) / len(solved),
+            "n_tasks": len(solved),
+            "successes": sum(solved),
+            "episode_successes": solved,
+            "mean_actions_successful": 5.0,
+        }
 
     monkeypatch.setattr(reproduce_module, "imitation_errors", imitation)
     monkeypatch.setattr(reproduce_module, "held_out_success", held_out)
@@ -502,17 +526,26 @@ def test_reproduce_adds_a_row_per_inference_masks_setting_of_the_same_checkpoint
     each in its own caches, and reach results.json/md and the paired table."""
     reproduce_module, trained = _stub_reproduce_stages(monkeypatch)
     # the override solves three more tasks
-    calls, runs = _fake_measurements(monkeypatch, reproduce_module,
-                                     lambda overrides: [overrides.inference_masks is not None] * 3 + [True])
+    calls, runs = _fake_measurements(
+        monkeypatch, reproduce_module, lambda overrides: [overrides.inference_masks is not None] * 3 + [True]
+    )
     preset = reproduce_module.PRESETS["demo"]
-    ours = reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results",
-                                      progress=False, inference_mask_rows=("pick_only",))
+    ours = reproduce_module.reproduce(
+        tmp_path / "out",
+        preset,
+        "demo",
+        tmp_path / "results",
+        progress=False,
+        inference_mask_rows=("pick_only",),
+    )
     # nothing trained for the extra row; the two models side by side, the cores shared out
     threads = max(1, (os.cpu_count() or 1) // 2)
     assert sorted(trained) == [("baseline", threads), ("graph_transporter", threads)]
     assert [(key, model, o.inference_masks) for key, model, o in calls] == [
-        ("graph_transporter", "graph_transporter", None), ("baseline", "baseline", None),
-        ("graph_transporter_goal_mask_off", "graph_transporter", "pick_only")]
+        ("graph_transporter", "graph_transporter", None),
+        ("baseline", "baseline", None),
+        ("graph_transporter_goal_mask_off", "graph_transporter", "pick_only"),
+    ]
     assert sorted(runs) == sorted((key, obj, threads) for key, _, _ in calls for obj in ("rope", "ring"))
     assert ours["graph_transporter_goal_mask_off"]["rope"]["successes"] == 4
     data = json.loads((tmp_path / "results" / "results.json").read_text())
@@ -530,22 +563,42 @@ def test_reproduce_adds_a_row_per_inference_masks_setting_of_the_same_checkpoint
 
     # one at a time (--eval-jobs 1): each with every core, as before side by side existed
     runs.clear()
-    reproduce_module.reproduce(tmp_path / "one", replace(preset, eval_jobs=1), "demo", tmp_path / "results1",
-                               progress=False, inference_mask_rows=("pick_only",))
+    reproduce_module.reproduce(
+        tmp_path / "one",
+        replace(preset, eval_jobs=1),
+        "demo",
+        tmp_path / "results1",
+        progress=False,
+        inference_mask_rows=("pick_only",),
+    )
     assert len(runs) == 6 and {threads for _, _, threads in runs} == {None}
     # a resumed run with one lerobot-eval left runs it with every core
     runs.clear()
     left = ("baseline", "ring")
     monkeypatch.setattr(reproduce_module, "eval_done", lambda out: (out.parent.name, out.name) != left)
-    reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results", progress=False,
-                               inference_mask_rows=())
+    reproduce_module.reproduce(
+        tmp_path / "out", preset, "demo", tmp_path / "results", progress=False, inference_mask_rows=()
+    )
     assert {threads for _, _, threads in runs} == {None}
     with pytest.raises(ValueError, match="unknown inference_masks rows"):
-        reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results",
-                                   progress=False, inference_mask_rows=("as_trained",))
+        reproduce_module.reproduce(
+            tmp_path / "out",
+            preset,
+            "demo",
+            tmp_path / "results",
+            progress=False,
+            inference_mask_rows=("as_trained",),
+        )
     with pytest.raises(ValueError, match="train it too"):
-        reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results",
-                                   models=("baseline",), progress=False, inference_mask_rows=("none",))
+        reproduce_module.reproduce(
+            tmp_path / "out",
+            preset,
+            "demo",
+            tmp_path / "results",
+            models=("baseline",),
+            progress=False,
+            inference_mask_rows=("none",),
+        )
 
 
 def test_reproduce_pairs_every_rows_imitation_errors_with_graph_transporters_frames(monkeypatch, tmp_path):
@@ -568,8 +621,14 @@ def test_reproduce_pairs_every_rows_imitation_errors_with_graph_transporters_fra
 
     monkeypatch.setattr(reproduce_module, "imitation_errors", imitation)
     preset = reproduce_module.PRESETS["demo"]
-    ours = reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results", progress=False,
-                                      inference_mask_rows=("pick_only",))
+    ours = reproduce_module.reproduce(
+        tmp_path / "out",
+        preset,
+        "demo",
+        tmp_path / "results",
+        progress=False,
+        inference_mask_rows=("pick_only",),
+    )
     assert asked == [True, True, True]
     key = "imitation_vs_graph_transporter"
     assert key not in ours["graph_transporter"]["rope"]
@@ -588,12 +647,20 @@ def test_reproduce_adds_a_test_time_augmentation_row_for_every_row(monkeypatch, 
     its own key and caches, with its own mask setting kept; the rows reach results.md in order."""
     reproduce_module, trained = _stub_reproduce_stages(monkeypatch)
     calls, runs = _fake_measurements(
-        monkeypatch, reproduce_module,
-        lambda overrides: [overrides.test_time_augmentation is not None] * 2 + [False, True])
+        monkeypatch,
+        reproduce_module,
+        lambda overrides: [overrides.test_time_augmentation is not None] * 2 + [False, True],
+    )
     preset = reproduce_module.PRESETS["demo"]
-    ours = reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results", progress=False,
-                                      inference_mask_rows=("pick_only",),
-                                      test_time_augmentation_rows=("dihedral",))
+    ours = reproduce_module.reproduce(
+        tmp_path / "out",
+        preset,
+        "demo",
+        tmp_path / "results",
+        progress=False,
+        inference_mask_rows=("pick_only",),
+        test_time_augmentation_rows=("dihedral",),
+    )
     assert sorted(name for name, _ in trained) == ["baseline", "graph_transporter"]  # none for extra rows
     assert [(key, model, o.inference_masks, o.test_time_augmentation) for key, model, o in calls] == [
         ("graph_transporter", "graph_transporter", None, None),
@@ -604,24 +671,36 @@ def test_reproduce_adds_a_test_time_augmentation_row_for_every_row(monkeypatch, 
         ("graph_transporter_goal_mask_off_tta_dihedral", "graph_transporter", "pick_only", "dihedral"),
     ]
     assert sorted((key, obj) for key, obj, _ in runs) == sorted(
-        (key, obj) for key, _, _ in calls for obj in ("rope", "ring"))
+        (key, obj) for key, _, _ in calls for obj in ("rope", "ring")
+    )
     assert ours["baseline_tta_dihedral"]["rope"]["successes"] == 3
     data = json.loads((tmp_path / "results" / "results.json").read_text())
     assert data["graph_transporter_goal_mask_off_tta_dihedral"]["ring"]["success_rate"] == 0.75
     md = (tmp_path / "results" / "results.md").read_text()
     suffix = ", test-time augmentation over 8 turns and mirrors (`dihedral`)"
     rows = [line.split(" | ")[0] for line in md.splitlines() if line.split(" | ")[1:2] == ["ours"]]
-    assert rows == [f"| {t}" for t in (
-        "Graph-Transporter", f"Graph-Transporter{suffix}",
-        "Graph-Transporter, goal mask left out when acting (`pick_only`)",
-        f"Graph-Transporter, goal mask left out when acting (`pick_only`){suffix}",
-        "Transporter without graph", f"Transporter without graph{suffix}",
-    )]
+    assert rows == [
+        f"| {t}"
+        for t in (
+            "Graph-Transporter",
+            f"Graph-Transporter{suffix}",
+            "Graph-Transporter, goal mask left out when acting (`pick_only`)",
+            f"Graph-Transporter, goal mask left out when acting (`pick_only`){suffix}",
+            "Transporter without graph",
+            f"Transporter without graph{suffix}",
+        )
+    ]
     assert f"| Transporter without graph{suffix} | rope | n/a | 75 % |" in md
     assert f"| Graph-Transporter{suffix} | rope | 2 | 0 | {mcnemar_exact_p(2, 0):.3f} |" in md
     with pytest.raises(ValueError, match="unknown test_time_augmentation rows"):
-        reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results",
-                                   progress=False, test_time_augmentation_rows=("none",))
+        reproduce_module.reproduce(
+            tmp_path / "out",
+            preset,
+            "demo",
+            tmp_path / "results",
+            progress=False,
+            test_time_augmentation_rows=("none",),
+        )
 
 
 def test_train_options_are_typed_config_fields_checked_for_every_model():
@@ -629,8 +708,10 @@ def test_train_options_are_typed_config_fields_checked_for_every_model():
 
     options = parse_train_options("se2_augmentation=TRUE, --policy.augmentation_shift_px=4")
     assert options == {"se2_augmentation": True, "augmentation_shift_px": 4}
-    assert train_option_args(options) == ["--policy.se2_augmentation=true",
-                                          "--policy.augmentation_shift_px=4"]
+    assert train_option_args(options) == [
+        "--policy.se2_augmentation=true",
+        "--policy.augmentation_shift_px=4",
+    ]
     for text, message in [
         ("use_graph=false", "set by reproduce itself"),  # what tells the two models apart
         ("train_detector=true", "set by reproduce itself"),
@@ -652,20 +733,29 @@ def test_reproduce_trains_every_model_with_the_train_options_and_keeps_them_with
 ):
     reproduce_module, _ = _stub_reproduce_stages(monkeypatch)
     args = {}
-    monkeypatch.setattr(reproduce_module.lerobot_runs, "train",
-                        lambda train_dir, **k: args.update({train_dir.name: k["policy_args"],
-                                                            "save_freq": k["save_freq"]})
-                        or train_dir / "pretrained_model")
+    monkeypatch.setattr(
+        reproduce_module.lerobot_runs,
+        "train",
+        lambda train_dir, **k: (
+            args.update({train_dir.name: k["policy_args"], "save_freq": k["save_freq"]})
+            or train_dir / "pretrained_model"
+        ),
+    )
     _fake_measurements(monkeypatch, reproduce_module, lambda overrides: [True, False])
     preset, out, results = reproduce_module.PRESETS["demo"], tmp_path / "out", tmp_path / "results"
     options = {"se2_augmentation": True}
     reproduce_module.reproduce(out, preset, "demo", results, progress=False, train_options=options)
     assert args["baseline"] == ["--policy.use_graph=false", "--policy.se2_augmentation=true"]
-    assert args["graph_transporter"] == ["--policy.use_graph=true", "--policy.se2_augmentation=true",
-                                         "--policy.detector_path=d"]
+    assert args["graph_transporter"] == [
+        "--policy.use_graph=true",
+        "--policy.se2_augmentation=true",
+        "--policy.detector_path=d",
+    ]
     assert args["save_freq"] == 150 // 4  # a quarter of the run, at most CHECKPOINT_EVERY steps
-    assert "Trained beyond the paper, every model alike: `se2_augmentation=true`" in (
-        results / "results.md").read_text()
+    assert (
+        "Trained beyond the paper, every model alike: `se2_augmentation=true`"
+        in (results / "results.md").read_text()
+    )
     # resuming the folder: the same options go on, others (or none) are refused before anything runs
     reproduce_module.reproduce(out, preset, "demo", results, progress=False, train_options=dict(options))
     for other in ({}, {"se2_augmentation": False}):
@@ -703,9 +793,11 @@ def test_reproduce_cli_asks_for_the_goal_mask_row_unless_told_otherwise(monkeypa
 
     rows, tta_rows = [], []
     monkeypatch.setattr(
-        reproduce_module, "reproduce",
-        lambda *a, **k: rows.append(k["inference_mask_rows"])
-        or tta_rows.append(k["test_time_augmentation_rows"]),
+        reproduce_module,
+        "reproduce",
+        lambda *a, **k: (
+            rows.append(k["inference_mask_rows"]) or tta_rows.append(k["test_time_augmentation_rows"])
+        ),
     )
     dirs = ["--output-dir", str(tmp_path), "--results-dir", str(tmp_path)]
     assert cli_main(["reproduce", *dirs]) == 0
@@ -751,7 +843,9 @@ def test_pool_seeds_script_pools_runs_and_pairs_them_run_by_run(tmp_path):
     script = Path(__file__).resolve().parent.parent / "scripts" / "pool_seeds.py"
     out = subprocess.run(
         [sys.executable, str(script), f"new={','.join(new)}", f"old={','.join(old)}", f"other={other}"],
-        capture_output=True, text=True, check=True,
+        capture_output=True,
+        text=True,
+        check=True,
     ).stdout
     # rope: new solves 5/8; against old run by run: run 0 gains 2 loses 0, run 1 gains 1 loses 1.
     assert "| rope | new | 2 | 5 / 8 (62.5 %) |" in out
@@ -765,7 +859,9 @@ def test_pool_seeds_script_pools_runs_and_pairs_them_run_by_run(tmp_path):
     rope_only.write_text(json.dumps({"objects": ["rope"], "rope": {"episode_successes": [t, f, f, f]}}))
     one = subprocess.run(
         [sys.executable, str(script), f"new={','.join(new)}", f"rope={rope_only}"],
-        capture_output=True, text=True, check=True,
+        capture_output=True,
+        text=True,
+        check=True,
     )
     assert "| rope | rope | 1 | 1 / 4 (25.0 %) |" in one.stdout and "| ring |" not in one.stdout
     assert "ring left out" in one.stderr
@@ -778,8 +874,9 @@ def test_side_by_side_gives_runs_already_done_no_share_of_the_cores(monkeypatch,
     done = {"graph_transporter": 10, "baseline": 4}
     monkeypatch.setattr(lerobot_runs, "trained_steps", lambda train_dir: done[train_dir.name])
     calls = []
-    monkeypatch.setattr(lerobot_runs, "train",
-                        lambda train_dir, **k: calls.append((train_dir.name, k)) or train_dir)
+    monkeypatch.setattr(
+        lerobot_runs, "train", lambda train_dir, **k: calls.append((train_dir.name, k)) or train_dir
+    )
     runs = {name: dict(train_dir=tmp_path / name, steps=10) for name in done}
     assert lerobot_runs.train_side_by_side(runs, jobs=2) == {name: tmp_path / name for name in done}
     assert [k.get("threads") for _, k in calls] == [None, None]  # one job: no cap
@@ -797,11 +894,15 @@ def test_success_vs_actions_legend_shows_titles_without_markdown(tmp_path, monke
 
     shown = []
     original = Figure.legend
-    monkeypatch.setattr(Figure, "legend", lambda self, h, labels, **k: shown.append(labels) or original(
-        self, h, labels, **k))
+    monkeypatch.setattr(
+        Figure, "legend", lambda self, h, labels, **k: shown.append(labels) or original(self, h, labels, **k)
+    )
     row = {"episode_actions": [3, 20], "episode_successes": [True, False]}
-    success_vs_actions({"graph_transporter": {"rope": row}, "x": {"rope": row}}, tmp_path / "s.png",
-                       titles={"x": "Graph-Transporter, acting with `place_source=chain`"})
+    success_vs_actions(
+        {"graph_transporter": {"rope": row}, "x": {"rope": row}},
+        tmp_path / "s.png",
+        titles={"x": "Graph-Transporter, acting with `place_source=chain`"},
+    )
     assert shown == [["Graph-Transporter", "Graph-Transporter, acting with place_source=chain"]]
 
 
@@ -824,8 +925,10 @@ def test_reproduce_rows_re_evaluate_a_trained_model_with_any_inference_settings(
 
     reproduce_module, trained = _stub_reproduce_stages(monkeypatch)
     legends = []
-    monkeypatch.setattr(reproduce_module.figures, "make_all",
-                        lambda *a, titles, **k: legends.append(titles) or [])
+    monkeypatch.setattr(
+        reproduce_module.figures, "make_all", lambda *a, titles, **k: legends.append(titles) or []
+    )
+
     def solved(overrides):  # placing by chain solves two more tasks
         return [overrides.place_source == "chain"] * 2 + [False, True]
 
@@ -834,36 +937,67 @@ def test_reproduce_rows_re_evaluate_a_trained_model_with_any_inference_settings(
     plain = InferenceOverrides(place_source="chain")
     rows = (("graph_transporter", best), ("baseline", plain), ("graph_transporter", best))
     preset = reproduce_module.PRESETS["demo"]
-    ours = reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results", progress=False,
-                                      inference_mask_rows=(), test_time_augmentation_rows=("dihedral",),
-                                      rows=rows)
+    ours = reproduce_module.reproduce(
+        tmp_path / "out",
+        preset,
+        "demo",
+        tmp_path / "results",
+        progress=False,
+        inference_mask_rows=(),
+        test_time_augmentation_rows=("dihedral",),
+        rows=rows,
+    )
     graph_key = "graph_transporter_masks_pick_only_place_chain_links_on_object"
-    assert [c[0] for c in calls] == ["graph_transporter", "baseline", "graph_transporter_tta_dihedral",
-                                     "baseline_tta_dihedral", graph_key, "baseline_place_chain"]
+    assert [c[0] for c in calls] == [
+        "graph_transporter",
+        "baseline",
+        "graph_transporter_tta_dihedral",
+        "baseline_tta_dihedral",
+        graph_key,
+        "baseline_place_chain",
+    ]
     assert calls[4] == (graph_key, "graph_transporter", best)
     assert calls[5][1:3] == ("baseline", plain)
     assert sorted(name for name, _ in trained) == ["baseline", "graph_transporter"]
     assert ours[graph_key]["rope"]["successes"] == 3
     # each kind of row's lerobot-eval runs are one stage, timed apart, after the stage before it
     order = [key for key, _, _ in runs]  # two objects of two rows per stage
-    assert [sorted(set(order[i:i + 4])) for i in (0, 4, 8)] == [
-        ["baseline", "graph_transporter"], ["baseline_tta_dihedral", "graph_transporter_tta_dihedral"],
-        ["baseline_place_chain", graph_key]]
+    assert [sorted(set(order[i : i + 4])) for i in (0, 4, 8)] == [
+        ["baseline", "graph_transporter"],
+        ["baseline_tta_dihedral", "graph_transporter_tta_dihedral"],
+        ["baseline_place_chain", graph_key],
+    ]
     timings = json.loads((tmp_path / "out" / "timings.json").read_text())
     evals = {k: v for k, v in timings.items() if k.startswith("lerobot-eval")}
-    assert sorted(evals) == ["lerobot-eval", "lerobot-eval, --rows rows",
-                             "lerobot-eval, test-time augmentation rows"]
+    assert sorted(evals) == [
+        "lerobot-eval",
+        "lerobot-eval, --rows rows",
+        "lerobot-eval, test-time augmentation rows",
+    ]
     # resumed with every run done: nothing runs again (the stand-in reads them) and no time is added
     monkeypatch.setattr(reproduce_module, "eval_done", lambda out: True)
-    reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results", progress=False,
-                               inference_mask_rows=(), test_time_augmentation_rows=("dihedral",), rows=rows)
-    assert {k: v for k, v in json.loads((tmp_path / "out" / "timings.json").read_text()).items()
-            if k.startswith("lerobot-eval")} == evals
+    reproduce_module.reproduce(
+        tmp_path / "out",
+        preset,
+        "demo",
+        tmp_path / "results",
+        progress=False,
+        inference_mask_rows=(),
+        test_time_augmentation_rows=("dihedral",),
+        rows=rows,
+    )
+    assert {
+        k: v
+        for k, v in json.loads((tmp_path / "out" / "timings.json").read_text()).items()
+        if k.startswith("lerobot-eval")
+    } == evals
     data = json.loads((tmp_path / "results" / "results.json").read_text())
     assert data["baseline_place_chain"]["ring"]["success_rate"] == 0.75
     md = (tmp_path / "results" / "results.md").read_text()
-    title = ("Graph-Transporter, acting with `inference_masks=pick_only`, `place_source=chain`, "
-             "`chain_links=on_object`")
+    title = (
+        "Graph-Transporter, acting with `inference_masks=pick_only`, `place_source=chain`, "
+        "`chain_links=on_object`"
+    )
     order = [line.split(" | ")[0] for line in md.splitlines() if line.split(" | ")[1:2] == ["ours"]]
     assert order[-2:] == [f"| {title}", "| Transporter without graph, acting with `place_source=chain`"]
     assert f"| {title} | rope | n/a | 75 % | " in md
@@ -883,8 +1017,9 @@ def test_reproduce_refuses_a_row_it_cannot_run_before_training(monkeypatch, tmp_
         ((("baseline", InferenceOverrides()),), "gives no setting"),
     ):
         with pytest.raises(ValueError, match=message):
-            reproduce_module.reproduce(tmp_path / "out", preset, "demo", tmp_path / "results",
-                                       progress=False, rows=rows)
+            reproduce_module.reproduce(
+                tmp_path / "out", preset, "demo", tmp_path / "results", progress=False, rows=rows
+            )
     assert trained == []
 
 
@@ -897,10 +1032,25 @@ def test_reproduce_cli_parses_rows_and_refuses_bad_ones(monkeypatch, tmp_path):
     monkeypatch.setattr(reproduce_module, "reproduce", lambda *a, **k: seen.append(k["rows"]))
     dirs = ["--output-dir", str(tmp_path), "--results-dir", str(tmp_path)]
     assert cli_main(["reproduce", *dirs]) == 0
-    assert cli_main(["reproduce", *dirs, "--rows", "graph_transporter:place_source=chain,pick_prior=chain",
-                     "baseline:--policy.chain_links=on_object"]) == 0
-    assert seen == [(), (("graph_transporter", InferenceOverrides(place_source="chain", pick_prior="chain")),
-                         ("baseline", InferenceOverrides(chain_links="on_object")))]
+    assert (
+        cli_main(
+            [
+                "reproduce",
+                *dirs,
+                "--rows",
+                "graph_transporter:place_source=chain,pick_prior=chain",
+                "baseline:--policy.chain_links=on_object",
+            ]
+        )
+        == 0
+    )
+    assert seen == [
+        (),
+        (
+            ("graph_transporter", InferenceOverrides(place_source="chain", pick_prior="chain")),
+            ("baseline", InferenceOverrides(chain_links="on_object")),
+        ),
+    ]
     for bad in ("place_source=chain", "transformer:place_source=chain", "baseline:place_source=chian"):
         with pytest.raises(SystemExit):
             cli_main(["reproduce", *dirs, "--rows", bad])

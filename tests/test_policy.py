@@ -74,8 +74,9 @@ def test_plugin_is_found_by_lerobots_discovery():
         "print(PreTrainedConfig.get_choice_class('graph_transporter').__name__,"
         " EnvConfig.get_choice_class('deformable').__name__)"
     )
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=subprocess_env(),
-                         timeout=300)
+    run = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=subprocess_env(), timeout=300
+    )
     assert run.returncode == 0, run.stderr
     assert run.stdout.split() == ["GraphTransporterConfig", "DeformableEnvConfig"]
 
@@ -92,8 +93,9 @@ def test_the_command_line_parses_without_importing_lerobot():
         "print([m for m in heavy if m in sys.modules])\n"
         "print(package.GraphTransporterConfig.__name__)"  # the names are still there, on first use
     )
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=subprocess_env(),
-                         timeout=300)
+    run = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=subprocess_env(), timeout=300
+    )
     assert run.returncode == 0, run.stderr
     assert run.stdout.splitlines() == ["[]", "GraphTransporterConfig"]
     import lerobot_graph_transporter

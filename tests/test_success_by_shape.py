@@ -125,9 +125,7 @@ def test_sequence_lengths_are_broken_down_by_each_episodes_task_plan(tiny_datase
             lengths = [n for _, c, n in plans if c == count]
             assert f"| {obj} | {count:02d} | {len(lengths)} |" in count_table
         assert sum(f"| {obj} |" in line for line in shape_table.splitlines()) == len({p[0] for p in plans})
-    empty = subprocess.run(
-        [sys.executable, str(script), str(tmp_path)], capture_output=True, text=True
-    )
+    empty = subprocess.run([sys.executable, str(script), str(tmp_path)], capture_output=True, text=True)
     assert empty.returncode != 0 and "not a dataset made by" in empty.stderr
 
 

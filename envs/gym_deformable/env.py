@@ -151,19 +151,18 @@ class DeformableEnv(gym.Env):
         p.resetSimulation(physicsClientId=c)
         p.setGravity(0, 0, -9.8, physicsClientId=c)
         p.setPhysicsEngineParameter(
-            fixedTimeStep=TIME_STEP, numSolverIterations=physics.solver_iterations,
-            deterministicOverlappingPairs=1, physicsClientId=c,
+            fixedTimeStep=TIME_STEP,
+            numSolverIterations=physics.solver_iterations,
+            deterministicOverlappingPairs=1,
+            physicsClientId=c,
         )
         half = [TABLE_HALF[0], TABLE_HALF[1], 0.01]
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
-        vis = p.createVisualShape(
-            p.GEOM_BOX, halfExtents=half, rgbaColor=TABLE_COLOR, physicsClientId=c
-        )
+        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=TABLE_COLOR, physicsClientId=c)
         self.table = p.createMultiBody(
             0, col, vis, [TABLE_CENTER[0], TABLE_CENTER[1], -0.01], physicsClientId=c
         )
-        p.changeDynamics(self.table, -1, lateralFriction=physics.table_friction,
-                         physicsClientId=c)
+        p.changeDynamics(self.table, -1, lateralFriction=physics.table_friction, physicsClientId=c)
         self.robot = SuctionArm(c)
         self.free_suction = FreeSuction(c)
         self.chain = BeadChain(c, self.n_beads, self.is_ring, physics, colors=self.bead_colors)
@@ -180,15 +179,11 @@ class DeformableEnv(gym.Env):
     def _validate_xy(self, name: str, xy: Any) -> np.ndarray:
         arr = np.asarray(xy, dtype=np.float64)
         if arr.shape != (self.n_beads, 2):
-            raise ValueError(
-                f"options[{name!r}] must have shape ({self.n_beads}, 2), got {arr.shape}"
-            )
+            raise ValueError(f"options[{name!r}] must have shape ({self.n_beads}, 2), got {arr.shape}")
         if not np.all(np.isfinite(arr)):
             raise ValueError(f"options[{name!r}] contains NaN or inf")
         if not inside_workspace(arr):
-            raise ValueError(
-                f"options[{name!r}] has beads outside the workspace {WORKSPACE_BOUNDS.tolist()}"
-            )
+            raise ValueError(f"options[{name!r}] has beads outside the workspace {WORKSPACE_BOUNDS.tolist()}")
         chain = np.vstack([arr, arr[:1]]) if self.is_ring else arr
         d = np.linalg.norm(np.diff(chain, axis=0), axis=1)
         if np.any(np.abs(d - BEAD_SPACING) > SPACING_TOLERANCE * BEAD_SPACING):
@@ -240,8 +235,7 @@ class DeformableEnv(gym.Env):
                 extra += 1
             cur = self.chain.xy()
             if inside_workspace(cur, STATE_MARGIN) and (
-                oracle_lib.configuration_distance(cur, self.goal_xy, self.is_ring)
-                >= MIN_INITIAL_DISTANCE
+                oracle_lib.configuration_distance(cur, self.goal_xy, self.is_ring) >= MIN_INITIAL_DISTANCE
             ):
                 return
         raise RuntimeError("could not sample an initial configuration inside the workspace")
@@ -283,16 +277,14 @@ class DeformableEnv(gym.Env):
         options = {k: v for k, v in (options or {}).items() if not str(k).startswith("lerobot_")}
         unknown = set(options) - {"initial_xy", "goal_xy"}
         if unknown:
-            raise ValueError(
-                f"unknown reset options {sorted(unknown)}; allowed: initial_xy, goal_xy"
-            )
+            raise ValueError(f"unknown reset options {sorted(unknown)}; allowed: initial_xy, goal_xy")
         initial = (
             self._validate_xy("initial_xy", options["initial_xy"])
-            if options.get("initial_xy") is not None else None
+            if options.get("initial_xy") is not None
+            else None
         )
         goal = (
-            self._validate_xy("goal_xy", options["goal_xy"])
-            if options.get("goal_xy") is not None else None
+            self._validate_xy("goal_xy", options["goal_xy"]) if options.get("goal_xy") is not None else None
         )
         # Rebuild the world (about 50 ms) rather than restoreState: solver caches and
         # constraint ids left by earlier episodes would otherwise break seeded determinism.
@@ -321,9 +313,7 @@ class DeformableEnv(gym.Env):
         """Execute one pick-and-place ``[pick_x, pick_y, place_x, place_y]`` (metres)."""
         a = np.asarray(action, dtype=np.float64).reshape(-1)
         if a.shape != (4,):
-            raise ValueError(
-                f"action must have 4 values [pick_x, pick_y, place_x, place_y], got {a.shape}"
-            )
+            raise ValueError(f"action must have 4 values [pick_x, pick_y, place_x, place_y], got {a.shape}")
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action must be finite, got {a.tolist()}")
         lo = self.action_space.low.astype(np.float64)
@@ -366,4 +356,3 @@ class DeformableEnv(gym.Env):
     def constraint_errors(self) -> np.ndarray:
         """Stretch of every chain constraint in metres (for stability checks)."""
         return self.chain.constraint_errors()
-

@@ -133,8 +133,12 @@ class ChainPhysics:
 
 PHYSICS: dict[str, ChainPhysics] = {
     "rope": ChainPhysics(
-        bead_friction=1.0, table_friction=4.0, lift_height=0.03, bead_half_height=0.002,
-        constraint_max_force=30.0, relax_friction=0.3,
+        bead_friction=1.0,
+        table_friction=4.0,
+        lift_height=0.03,
+        bead_half_height=0.002,
+        constraint_max_force=30.0,
+        relax_friction=0.3,
     ),
     "ring": ChainPhysics(bead_friction=1.0, table_friction=1.0, lift_height=0.02),
 }
@@ -155,8 +159,13 @@ class BeadChain:
     """A chain of ``n`` beads in one pybullet client (open rope or closed ring)."""
 
     def __init__(
-        self, client: int, n: int, is_ring: bool, physics: ChainPhysics,
-        spacing: float = BEAD_SPACING, colors: str = "uniform",
+        self,
+        client: int,
+        n: int,
+        is_ring: bool,
+        physics: ChainPhysics,
+        spacing: float = BEAD_SPACING,
+        colors: str = "uniform",
     ) -> None:
         self.client = client
         self.physics = physics
@@ -164,7 +173,8 @@ class BeadChain:
         self.is_ring = is_ring
         self.spacing = spacing
         col = p.createCollisionShape(
-            p.GEOM_BOX, halfExtents=[BEAD_HALF_EXTENT, BEAD_HALF_EXTENT, physics.bead_half_height],
+            p.GEOM_BOX,
+            halfExtents=[BEAD_HALF_EXTENT, BEAD_HALF_EXTENT, physics.bead_half_height],
             physicsClientId=client,
         )
         vis = p.createVisualShape(
@@ -226,7 +236,9 @@ class BeadChain:
         for i, bid in enumerate(self.ids):
             orn = p.getQuaternionFromEuler([0.0, 0.0, float(yaw[i])])
             p.resetBasePositionAndOrientation(
-                bid, [float(xy[i, 0]), float(xy[i, 1]), self.physics.bead_half_height], orn,
+                bid,
+                [float(xy[i, 0]), float(xy[i, 1]), self.physics.bead_half_height],
+                orn,
                 physicsClientId=self.client,
             )
             p.resetBaseVelocity(bid, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
@@ -244,8 +256,7 @@ class BeadChain:
     def max_speed(self) -> float:
         """Largest bead linear speed (m/s), used to stop settling early."""
         return max(
-            float(np.linalg.norm(p.getBaseVelocity(b, physicsClientId=self.client)[0]))
-            for b in self.ids
+            float(np.linalg.norm(p.getBaseVelocity(b, physicsClientId=self.client)[0])) for b in self.ids
         )
 
     def set_bead_friction(self, friction: float) -> None:

@@ -51,9 +51,7 @@ def is_success(current: np.ndarray, goal: np.ndarray, is_ring: bool) -> bool:
     return configuration_distance(current, goal, is_ring) < SUCCESS_THRESHOLD_M
 
 
-def oracle_action(
-    current: np.ndarray, goal: np.ndarray, is_ring: bool
-) -> tuple[np.ndarray, np.ndarray]:
+def oracle_action(current: np.ndarray, goal: np.ndarray, is_ring: bool) -> tuple[np.ndarray, np.ndarray]:
     """Algorithm 1: under the best correspondence, pick the bead with the largest error at its
     actual position and place it exactly on its target. Returns ``(pick_xy, place_xy)``."""
     current = np.asarray(current, dtype=np.float64)

@@ -112,17 +112,18 @@ class SuctionArm:
     def __init__(self, client: int) -> None:
         self.client = client
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=client)
-        self.arm = p.loadURDF(
-            ARM_URDF, [0, 0, 0], useFixedBase=True, physicsClientId=client
-        )
+        self.arm = p.loadURDF(ARM_URDF, [0, 0, 0], useFixedBase=True, physicsClientId=client)
         for link in range(-1, p.getNumJoints(self.arm, physicsClientId=client)):
             p.setCollisionFilterGroupMask(self.arm, link, 0, 0, physicsClientId=client)
         cup_col = p.createCollisionShape(
             p.GEOM_CYLINDER, radius=CUP_RADIUS, height=TOOL_LENGTH, physicsClientId=client
         )
         cup_vis = p.createVisualShape(
-            p.GEOM_CYLINDER, radius=CUP_RADIUS, length=TOOL_LENGTH,
-            rgbaColor=(0.2, 0.2, 0.2, 1.0), physicsClientId=client,
+            p.GEOM_CYLINDER,
+            radius=CUP_RADIUS,
+            length=TOOL_LENGTH,
+            rgbaColor=(0.2, 0.2, 0.2, 1.0),
+            physicsClientId=client,
         )
         # Mass 0: a kinematic body that we place at the flange every step.
         self.cup = p.createMultiBody(0, cup_col, cup_vis, [0, 0, 1], physicsClientId=client)
@@ -143,8 +144,13 @@ class SuctionArm:
         for _ in range(iterations):
             q = np.array(
                 p.calculateInverseKinematics(
-                    self.arm, EE_LINK, flange.tolist(), _DOWN, maxNumIterations=50,
-                    residualThreshold=1e-5, physicsClientId=self.client,
+                    self.arm,
+                    EE_LINK,
+                    flange.tolist(),
+                    _DOWN,
+                    maxNumIterations=50,
+                    residualThreshold=1e-5,
+                    physicsClientId=self.client,
                 )
             )
             self._set_q(q)
@@ -177,9 +183,7 @@ class SuctionArm:
             err = float(np.linalg.norm(centre + axis * (0.5 * TOOL_LENGTH) - tip))
             if err < 5e-4:
                 break
-        p.resetBasePositionAndOrientation(
-            self.cup, centre.tolist(), orn, physicsClientId=self.client
-        )
+        p.resetBasePositionAndOrientation(self.cup, centre.tolist(), orn, physicsClientId=self.client)
         return err
 
     def go_home(self) -> None:
@@ -207,8 +211,14 @@ class SuctionArm:
         inv_pos, inv_orn = p.invertTransform(cup_pos, cup_orn)
         local, _ = p.multiplyTransforms(inv_pos, inv_orn, bead_pos, [0, 0, 0, 1])
         self.suction = p.createConstraint(
-            self.cup, -1, chain.ids[index], -1, p.JOINT_POINT2POINT, [0, 0, 0],
-            parentFramePosition=local, childFramePosition=[0, 0, 0],
+            self.cup,
+            -1,
+            chain.ids[index],
+            -1,
+            p.JOINT_POINT2POINT,
+            [0, 0, 0],
+            parentFramePosition=local,
+            childFramePosition=[0, 0, 0],
             physicsClientId=self.client,
         )
         p.changeConstraint(self.suction, maxForce=SUCTION_MAX_FORCE, physicsClientId=self.client)
@@ -222,9 +232,7 @@ class SuctionArm:
         self.held = None
 
     # --- primitive ------------------------------------------------------------------------
-    def pick_place(
-        self, chain: BeadChain, pick_xy: np.ndarray, place_xy: np.ndarray
-    ) -> PickPlaceResult:
+    def pick_place(self, chain: BeadChain, pick_xy: np.ndarray, place_xy: np.ndarray) -> PickPlaceResult:
         """Approach above ``pick_xy``, descend until the cup touches a bead, attach, lift it by
         the chain's ``lift_height``, carry the tip to ``place_xy``, lower, release, go home and
         let the chain settle.
@@ -256,11 +264,11 @@ class SuctionArm:
         carried = np.array([place_xy[0], place_xy[1], lifted[2]])
         lowered = np.array([place_xy[0], place_xy[1], contact[2]])
         reachable = True
-        base_iterations = p.getPhysicsEngineParameters(physicsClientId=self.client)[
-            "numSolverIterations"]
+        base_iterations = p.getPhysicsEngineParameters(physicsClientId=self.client)["numSolverIterations"]
         if chain.is_ring:
-            p.setPhysicsEngineParameter(numSolverIterations=max(CARRY_SOLVER_ITERATIONS, base_iterations),
-                                        physicsClientId=self.client)
+            p.setPhysicsEngineParameter(
+                numSolverIterations=max(CARRY_SOLVER_ITERATIONS, base_iterations), physicsClientId=self.client
+            )
         for target, step in ((lifted, LIFT_STEP), (carried, MOVE_STEP), (lowered, LIFT_STEP)):
             start = self.tip_position()
             for wp in _segment(start, target, step):
@@ -268,8 +276,7 @@ class SuctionArm:
                     reachable = False
                 p.stepSimulation(physicsClientId=self.client)
         if chain.is_ring:
-            p.setPhysicsEngineParameter(
-                numSolverIterations=base_iterations, physicsClientId=self.client)
+            p.setPhysicsEngineParameter(numSolverIterations=base_iterations, physicsClientId=self.client)
         self.release()
         self.go_home()
         settle(self.client, chain)
@@ -286,8 +293,14 @@ class FreeSuction:
         self.body = p.createMultiBody(0, col, -1, [0, 0, -1], physicsClientId=client)
         p.setCollisionFilterGroupMask(self.body, -1, 0, 0, physicsClientId=client)
 
-    def move_bead(self, chain: BeadChain, index: int, target_xy: np.ndarray,
-                  move_step: float = 3 * MOVE_STEP, settle_steps: int = 40) -> None:
+    def move_bead(
+        self,
+        chain: BeadChain,
+        index: int,
+        target_xy: np.ndarray,
+        move_step: float = 3 * MOVE_STEP,
+        settle_steps: int = 40,
+    ) -> None:
         """Lift bead ``index`` by the chain's ``lift_height``, carry it to ``target_xy``, lower,
         release and settle for at most ``settle_steps`` (a crumpling move followed by another
         may settle less)."""
@@ -296,8 +309,15 @@ class FreeSuction:
             self.body, start.tolist(), [0, 0, 0, 1], physicsClientId=self.client
         )
         cid = p.createConstraint(
-            self.body, -1, chain.ids[index], -1, p.JOINT_POINT2POINT, [0, 0, 0],
-            [0, 0, 0], [0, 0, 0], physicsClientId=self.client,
+            self.body,
+            -1,
+            chain.ids[index],
+            -1,
+            p.JOINT_POINT2POINT,
+            [0, 0, 0],
+            [0, 0, 0],
+            [0, 0, 0],
+            physicsClientId=self.client,
         )
         p.changeConstraint(cid, maxForce=SUCTION_MAX_FORCE, physicsClientId=self.client)
         lifted = start + np.array([0.0, 0.0, chain.physics.lift_height])
@@ -313,7 +333,5 @@ class FreeSuction:
                 p.stepSimulation(physicsClientId=self.client)
             pos = target
         p.removeConstraint(cid, physicsClientId=self.client)
-        p.resetBasePositionAndOrientation(
-            self.body, [0, 0, -1], [0, 0, 0, 1], physicsClientId=self.client
-        )
+        p.resetBasePositionAndOrientation(self.body, [0, 0, -1], [0, 0, 0, 1], physicsClientId=self.client)
         settle(self.client, chain, max_steps=settle_steps)

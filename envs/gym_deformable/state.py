@@ -16,16 +16,13 @@ MAX_BEADS: int = 32
 ENV_STATE_DIM: int = 2 + 4 * MAX_BEADS
 
 
-def pack_environment_state(
-    current_xy: np.ndarray, goal_xy: np.ndarray, is_ring: bool
-) -> np.ndarray:
+def pack_environment_state(current_xy: np.ndarray, goal_xy: np.ndarray, is_ring: bool) -> np.ndarray:
     """Pack current and goal bead xy (metres, ``(n, 2)`` each) into the float32 (130,) vector."""
     current_xy = np.asarray(current_xy, dtype=np.float64)
     goal_xy = np.asarray(goal_xy, dtype=np.float64)
     if current_xy.ndim != 2 or current_xy.shape[1] != 2 or current_xy.shape != goal_xy.shape:
         raise ValueError(
-            f"current_xy and goal_xy must both have shape (n, 2); got {current_xy.shape} "
-            f"and {goal_xy.shape}"
+            f"current_xy and goal_xy must both have shape (n, 2); got {current_xy.shape} and {goal_xy.shape}"
         )
     n = current_xy.shape[0]
     if not 1 <= n <= MAX_BEADS:

@@ -51,9 +51,7 @@ class TaskPlan:
     n_perturbations: int
 
 
-def _walk_polyline(
-    vertices: np.ndarray, n: int, spacing: float, closed: bool = False
-) -> np.ndarray:
+def _walk_polyline(vertices: np.ndarray, n: int, spacing: float, closed: bool = False) -> np.ndarray:
     """Place ``n`` points along a polyline so that consecutive points are ``spacing`` apart in a
     straight line (chord), which is what the bead constraints enforce."""
     verts = np.asarray(vertices, dtype=np.float64)
@@ -203,9 +201,7 @@ PERTURB_DISTANCE_RANGE: tuple[float, float] = (0.03, 0.08)
 """Length (metres) of one random crumpling pick-place."""
 
 
-def random_perturbation(
-    rng: np.random.Generator, xy: np.ndarray
-) -> tuple[int, np.ndarray]:
+def random_perturbation(rng: np.random.Generator, xy: np.ndarray) -> tuple[int, np.ndarray]:
     """One random crumpling move: a bead index and a target xy, a random distance away in a
     random direction, kept inside the workspace with ``PERTURB_MARGIN``."""
     i = int(rng.integers(xy.shape[0]))

@@ -80,8 +80,9 @@ def goal_shape_at(obj: str, seed: int, goal_shapes: tuple[str, ...] | None = Non
 
 
 @functools.cache
-def oracle_episode_at(obj: str, seed: int, goal_shapes: tuple[str, ...] | None = None,
-                      max_actions: int = 20) -> tuple[int | None, str]:
+def oracle_episode_at(
+    obj: str, seed: int, goal_shapes: tuple[str, ...] | None = None, max_actions: int = 20
+) -> tuple[int | None, str]:
     """(``oracle_length_at``, ``goal_shape_at``) of one task from one env reset: a table of
     lengths per shape needs both, and each reset costs about 0.3 s."""
     env = _env_for(obj, goal_shapes)
@@ -95,12 +96,14 @@ def oracle_episode_at(obj: str, seed: int, goal_shapes: tuple[str, ...] | None =
     return None, shape
 
 
-def oracle_length_at(obj: str, seed: int, goal_shapes: tuple[str, ...] | None = None,
-                     max_actions: int = 20) -> int | None:
+def oracle_length_at(
+    obj: str, seed: int, goal_shapes: tuple[str, ...] | None = None, max_actions: int = 20
+) -> int | None:
     """How many actions the oracle takes on the task ``obj``'s env poses at ``seed`` (0: solved
     at reset; None: not within ``max_actions``): how long a held-out task is, which lerobot-eval
     does not say. Unlike ``run_task`` the draw is never replaced, so the length is that task's."""
     return oracle_episode_at(obj, seed, goal_shapes, max_actions)[0]
+
 
 MAX_ATTEMPTS = 8
 

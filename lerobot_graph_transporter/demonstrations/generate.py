@@ -568,8 +568,9 @@ def merge(shards: list[Path], root: Path, repo_id: str) -> GenerationReport:
         "skipped": sum(s["skipped"] for s in sidecars),
         "dropped": sum(s["dropped"] for s in sidecars),
         "lost_slots": sum(s.get("lost_slots", 0) for s in sidecars),
-        "simulation_fingerprints": list(dict.fromkeys(
-            f for c in sidecars for f in c.get("simulation_fingerprints", []))),
+        "simulation_fingerprints": list(
+            dict.fromkeys(f for c in sidecars for f in c.get("simulation_fingerprints", []))
+        ),
         "episodes": episodes,
     }
     (root / SIDECAR).write_text(json.dumps(merged, indent=1))

@@ -197,7 +197,8 @@ def held_out_success(
         env_overrides={
             **({} if goal_shapes is None else {"goal_shapes": "[" + ",".join(goal_shapes) + "]"}),
             **({} if bead_colors == "uniform" else {"bead_colors": bead_colors}),
-        } or None,
+        }
+        or None,
     )
     if summary["n_tasks"] != eval_episodes:
         raise ValueError(
@@ -222,7 +223,11 @@ EPISODE_SHAPES_FILE = "episode_goal_shapes.json"
 
 
 def episode_shapes(
-    obj: str, out: Path, n_tasks: int, seed: int = EVAL_SEED, goal_shapes: tuple[str, ...] | None = None,
+    obj: str,
+    out: Path,
+    n_tasks: int,
+    seed: int = EVAL_SEED,
+    goal_shapes: tuple[str, ...] | None = None,
     progress: bool = True,
 ) -> list[str]:
     """The goal shape of each of the ``n_tasks`` held-out tasks of ``out``'s lerobot-eval run.
@@ -280,9 +285,14 @@ def add_success_by_shape(
 ) -> dict:
     """``summary`` (``held_out_success``'s, of the run in ``out``) with its ``success_by_shape``;
     in the calling process, not beside a run in flight (one env per object per process)."""
-    shapes = episode_shapes(obj, out, summary["n_tasks"], seed,
-                            None if summary.get("goal_shapes") is None else tuple(summary["goal_shapes"]),
-                            progress=progress)
+    shapes = episode_shapes(
+        obj,
+        out,
+        summary["n_tasks"],
+        seed,
+        None if summary.get("goal_shapes") is None else tuple(summary["goal_shapes"]),
+        progress=progress,
+    )
     return {**summary, "success_by_shape": success_by_shape(obj, summary["episode_successes"], shapes)}
 
 

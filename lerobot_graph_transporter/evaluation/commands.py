@@ -73,9 +73,17 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     elif not args.no_imitation and args.dataset_root is None:
         raise ValueError("--dataset.root is required for the imitation error (--no-imitation: success only)")
     else:  # measured, or read from the folder's cache (which needs no dataset)
-        errors = imitation_errors(args.policy_path, args.dataset_root, args.dataset_repo_id, imitation_cache,
-                                  split=args.split, device=args.device, overrides=overrides,
-                                  threads=args.threads, per_shape=shapes is not None)
+        errors = imitation_errors(
+            args.policy_path,
+            args.dataset_root,
+            args.dataset_repo_id,
+            imitation_cache,
+            split=args.split,
+            device=args.device,
+            overrides=overrides,
+            threads=args.threads,
+            per_shape=shapes is not None,
+        )
         if shapes is not None:  # an object's by_shape holds its own shapes only: others add no frame
             from lerobot_graph_transporter.evaluation.imitation import errors_of_shapes
 
@@ -86,10 +94,18 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     outs = {obj: eval_dir / obj for obj in objects}
     runs = {
         obj: lerobot_runs.thread_capped(
-            held_out_success, checkpoint=args.policy_path, obj=obj, out=out, eval_episodes=args.eval_episodes,
-            seed=args.seed, eval_batch_size=args.eval_batch_size, device=args.device, overrides=overrides,
+            held_out_success,
+            checkpoint=args.policy_path,
+            obj=obj,
+            out=out,
+            eval_episodes=args.eval_episodes,
+            seed=args.seed,
+            eval_batch_size=args.eval_batch_size,
+            device=args.device,
+            overrides=overrides,
             label=obj,  # one checkpoint here: the object tells the two runs' echoed lines apart
-            goal_shapes=None if shapes is None else shapes[obj], bead_colors=bead_colors,
+            goal_shapes=None if shapes is None else shapes[obj],
+            bead_colors=bead_colors,
         )
         for obj, out in outs.items()
     }
@@ -103,9 +119,17 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             continue
         try:
             theirs = None if shapes is None else goal_shapes_by_object(args.goal_shapes, (obj,))[obj]
-            successes[obj] = held_out_success(args.policy_path, obj, out, args.eval_episodes, seed=args.seed,
-                                              progress=False, overrides=overrides, goal_shapes=theirs,
-                                              bead_colors=bead_colors)
+            successes[obj] = held_out_success(
+                args.policy_path,
+                obj,
+                out,
+                args.eval_episodes,
+                seed=args.seed,
+                progress=False,
+                overrides=overrides,
+                goal_shapes=theirs,
+                bead_colors=bead_colors,
+            )
         except ValueError as err:  # another --eval-episodes: not the same measurement
             print(f"{obj}: the earlier run in {out} is left out of the summary ({err})", file=sys.stderr)
             continue
@@ -133,8 +157,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     for obj, m in measured.items():
         for shape, part in m["success_by_shape"].items():
             lo, hi = wilson_interval(part["successes"], part["n_tasks"])
-            lines.append(f"| {obj} | {shape} | {part['successes']} / {part['n_tasks']} | "
-                         f"{cell(part['success_rate'], pct=True)} | {100 * lo:.0f}-{100 * hi:.0f} % |")
+            lines.append(
+                f"| {obj} | {shape} | {part['successes']} / {part['n_tasks']} | "
+                f"{cell(part['success_rate'], pct=True)} | {100 * lo:.0f}-{100 * hi:.0f} % |"
+            )
     print("\n".join(lines))
     summary = args.output_dir / f"summary{eval_suffix}.json"
     summary.write_text(
@@ -179,8 +205,11 @@ def _bead_colors(asked: str | None, dataset_root: Path | None, policy_path: Path
         trained_on = _training_dataset(Path(policy_path))
         if trained_on is not None and (trained_on / SIDECAR).is_file():
             theirs = dataset_bead_colors(trained_on)
-            print(f"bead_colors={theirs}, as the images of {trained_on}, the checkpoint's training data "
-                  "(--bead-colors to choose)", flush=True)
+            print(
+                f"bead_colors={theirs}, as the images of {trained_on}, the checkpoint's training data "
+                "(--bead-colors to choose)",
+                flush=True,
+            )
     return asked or theirs or "uniform"
 
 
@@ -286,7 +315,9 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     # not the same episodes, so task-by-task pairs mean less; said, not refused, as the tasks' seeds
     # are the same. The digest is the rope's: the rope's physics changed alone in the 28th session.
     different = [
-        f"{label} on {obj}" for label, other in others for obj in objects
+        f"{label} on {obj}"
+        for label, other in others
+        for obj in objects
         if None not in (ref[obj].get("simulation_fingerprint"), other[obj].get("simulation_fingerprint"))
         and ref[obj]["simulation_fingerprint"] != other[obj]["simulation_fingerprint"]
     ]
@@ -348,8 +379,10 @@ PAIRED_ERROR_HEADER = (
 def paired_error_row(obj: str, error: str, run: str, reference: str, test: dict) -> str:
     """One ``PAIRED_ERROR_HEADER`` row: ``metrics.paired_error_difference``'s figures for ``run``."""
     interval = f"{test['difference']:+.4f} ({test['ci95_low']:+.4f} to {test['ci95_high']:+.4f})"
-    return (f"| {obj} | {error} | {run} {test['mean_a']:.4f} | {reference} {test['mean_b']:.4f} | "
-            f"{interval} | {test['p_value']:.3f} | {test['n_frames']} / {test['n_groups']} |")
+    return (
+        f"| {obj} | {error} | {run} {test['mean_a']:.4f} | {reference} {test['mean_b']:.4f} | "
+        f"{interval} | {test['p_value']:.3f} | {test['n_frames']} / {test['n_groups']} |"
+    )
 
 
 def _paired_imitation(
@@ -368,9 +401,11 @@ def _paired_imitation(
     for label, (frames, digest) in mine.items():
         if ref_frames is None or frames is None:
             which = ref_label if ref_frames is None else label
-            notes.append(f"{label}: no imitation errors paired, {which} has no per-frame errors kept "
-                         "(success only, or measured before they were kept: "
-                         "scripts/compare_imitation.py measures them)")
+            notes.append(
+                f"{label}: no imitation errors paired, {which} has no per-frame errors kept "
+                "(success only, or measured before they were kept: "
+                "scripts/compare_imitation.py measures them)"
+            )
             continue
         if None not in (digest, ref_digest) and digest != ref_digest:
             notes.append(f"{label}: no imitation errors paired, measured on another dataset than {ref_label}")
@@ -380,8 +415,11 @@ def _paired_imitation(
         except ValueError as err:  # another split of the same dataset
             notes.append(f"{label}: no imitation errors paired, {err}")
             continue
-        rows += [paired_error_row(obj, error, label, ref_label, test)
-                 for obj, by_error in tests.items() for error, test in by_error.items()]
+        rows += [
+            paired_error_row(obj, error, label, ref_label, test)
+            for obj, by_error in tests.items()
+            for error, test in by_error.items()
+        ]
     for note in notes:
         print(f"note: {note}", file=sys.stderr)
     if not rows:
@@ -398,8 +436,12 @@ def _paired_imitation(
 
 def _pair_row(cells: list[str], pair: dict) -> str:
     """One row of compare's tables: the leading ``cells``, then ``paired_success``'s figures."""
-    figures = [f"{pair['a_successes']} / {pair['n_tasks']}", pair["only_a"], pair["only_b"],
-               f"{pair['p_value']:.3f}"]
+    figures = [
+        f"{pair['a_successes']} / {pair['n_tasks']}",
+        pair["only_a"],
+        pair["only_b"],
+        f"{pair['p_value']:.3f}",
+    ]
     return "| " + " | ".join(str(c) for c in [*cells, *figures]) + " |"
 
 
@@ -436,8 +478,9 @@ def _paired_by_shape(
         else:
             shapes = [
                 goal_shape_at(obj, seed + i, asked)
-                for i in tqdm(range(len(base)), desc=f"{obj}: goal shapes of the tasks (env resets)",
-                              leave=False)
+                for i in tqdm(
+                    range(len(base)), desc=f"{obj}: goal shapes of the tasks (env resets)", leave=False
+                )
             ]
         for shape in (s for s in goal_shapes_for(obj == "ring") if s in shapes):
             pick = [i for i, s in enumerate(shapes) if s == shape]

@@ -56,7 +56,11 @@ def success_vs_actions(
         return None
     models = [m for m in ours if any("episode_actions" in ours[m].get(obj, {}) for obj in objects)]
     fig, axes = plt.subplots(
-        1, len(objects), figsize=(10, 3.2 + 0.2 * len(models)), sharey=True, layout="constrained",
+        1,
+        len(objects),
+        figsize=(10, 3.2 + 0.2 * len(models)),
+        sharey=True,
+        layout="constrained",
         squeeze=False,
     )
     ks = np.arange(1, max_actions + 1)

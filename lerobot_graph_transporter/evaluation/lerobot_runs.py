@@ -209,8 +209,14 @@ def train(
             f"--num_workers={num_workers}",
             "--wandb.enable=false",
         ]
-    _run_logged(cmd, log, echo, threads=threads, label=train_dir.name if threads is not None else "",
-                progress=training_progress(TrainingSchedule(first_step=done, steps=steps, log_freq=log_freq)))
+    _run_logged(
+        cmd,
+        log,
+        echo,
+        threads=threads,
+        label=train_dir.name if threads is not None else "",
+        progress=training_progress(TrainingSchedule(first_step=done, steps=steps, log_freq=log_freq)),
+    )
     return checkpoint_dir(train_dir)
 
 
@@ -340,8 +346,14 @@ def evaluate(
             *(f"--policy.{name}={value}" for name, value in (policy_overrides or {}).items()),
             *(f"--env.{name}={value}" for name, value in (env_overrides or {}).items()),
         ]
-        _run_logged(cmd, eval_dir.with_name(eval_dir.name + ".log"), echo, threads=threads,
-                    label=label or f"{eval_dir.parent.name}/{eval_dir.name}", progress=eval_progress())
+        _run_logged(
+            cmd,
+            eval_dir.with_name(eval_dir.name + ".log"),
+            echo,
+            threads=threads,
+            label=label or f"{eval_dir.parent.name}/{eval_dir.name}",
+            progress=eval_progress(),
+        )
     return summarize_eval(json.loads(info_path.read_text()))
 
 

@@ -64,8 +64,9 @@ MODEL_ARGS = {model: lerobot_runs.policy_flags(fields) for model, fields in MODE
 
 # Fields ``reproduce`` sets itself (what tells the models apart, the frozen pretrained detector):
 # not ``train_options`` (nor are lerobot's own PreTrainedConfig fields, left out where parsed).
-_SET_BY_REPRODUCE = frozenset({*(k for fields in MODEL_CONFIG.values() for k in fields),
-                               "detector_path", "train_detector"})
+_SET_BY_REPRODUCE = frozenset(
+    {*(k for fields in MODEL_CONFIG.values() for k in fields), "detector_path", "train_detector"}
+)
 TRAIN_OPTIONS_FILE = "train_options.json"
 CHECKPOINT_EVERY = 500
 """Most training steps between two checkpoints, so an interrupted run loses at most this many
@@ -89,14 +90,18 @@ def parse_train_options(text: str) -> dict[str, bool | int | float | str]:
     settable = {
         f.name: hints[f.name]
         for f in dataclasses.fields(GraphTransporterConfig)
-        if f.name not in inherited and f.name not in _SET_BY_REPRODUCE and f.init
+        if f.name not in inherited
+        and f.name not in _SET_BY_REPRODUCE
+        and f.init
         and hints[f.name] in (bool, int, float, str)
     }
     options: dict[str, bool | int | float | str] = {}
     for name, raw in parse_settings(text, skip_empty=True).items():
         if name in _SET_BY_REPRODUCE:
-            raise ValueError(f"{name} is set by reproduce itself (it is what tells the models apart, or the "
-                             "pretrained detector), not a training option")
+            raise ValueError(
+                f"{name} is set by reproduce itself (it is what tells the models apart, or the "
+                "pretrained detector), not a training option"
+            )
         if name not in settable:
             raise ValueError(f"unknown training option {name!r} in {text!r}; choose from {sorted(settable)}")
         kind = settable[name]
@@ -151,8 +156,10 @@ def check_rows(rows: tuple[tuple[str, InferenceOverrides], ...], models: tuple[s
 
     for model, overrides in rows:
         if model not in models:
-            raise ValueError(f"row {model}:{overrides.describe()} re-evaluates {model}, which is not trained "
-                             f"in this run (trained: {', '.join(models)})")
+            raise ValueError(
+                f"row {model}:{overrides.describe()} re-evaluates {model}, which is not trained "
+                f"in this run (trained: {', '.join(models)})"
+            )
         if not overrides.given():
             raise ValueError(f"row for {model} gives no setting: it would repeat the {model} row")
         try:
@@ -320,8 +327,10 @@ def reproduce(
             )
         model_args["graph_transporter"] += detector_report["policy_flags"]
     together = f", {min(preset.train_jobs, len(models))} at a time" if preset.train_jobs > 1 else ""
-    print(f"[2/4] training {', '.join(models)}: {preset.steps} steps, batch {preset.batch_size}{together}",
-          flush=True)
+    print(
+        f"[2/4] training {', '.join(models)}: {preset.steps} steps, batch {preset.batch_size}{together}",
+        flush=True,
+    )
     pending = [m for m in models if lerobot_runs.trained_steps(output_dir / "train" / m) < preset.steps]
     runs = {
         model: dict(
@@ -353,8 +362,12 @@ def reproduce(
         for s in inference_mask_rows
     ]
     evaluations += [
-        (augmented_key(key, tta), checkpoint, replace(overrides, test_time_augmentation=tta),
-         ", test-time augmentation rows")
+        (
+            augmented_key(key, tta),
+            checkpoint,
+            replace(overrides, test_time_augmentation=tta),
+            ", test-time augmentation rows",
+        )
         for key, checkpoint, overrides, _ in list(evaluations)
         for tta in test_time_augmentation_rows
     ]
@@ -373,13 +386,20 @@ def reproduce(
         cache = output_dir / "imitation" / f"{key}.json"
         with times.timing("imitation" + stage, work_left=not cache.exists()):
             errors = imitation_errors(
-                checkpoint, root, repo_id, cache, device=device, progress=progress, overrides=overrides,
+                checkpoint,
+                root,
+                repo_id,
+                cache,
+                device=device,
+                progress=progress,
+                overrides=overrides,
                 frames=True,
             )
         ours[key] = {obj: dict(values) for obj, values in errors.items()}
     # Table I's claim, tested: every row's errors minus Graph-Transporter's, frame by frame.
-    add_paired_errors(ours, {key: recorded_frames(output_dir / "imitation" / f"{key}.json")
-                             for key, *_ in evaluations})
+    add_paired_errors(
+        ours, {key: recorded_frames(output_dir / "imitation" / f"{key}.json") for key, *_ in evaluations}
+    )
     for stage in dict.fromkeys(stage for *_, stage in evaluations):
         work = {
             f"{key}/{obj}": lerobot_runs.thread_capped(
@@ -401,8 +421,11 @@ def reproduce(
         pending = [name for name in work if not eval_done(output_dir / "eval" / name)]
         if pending:
             together = f", {min(preset.eval_jobs, len(pending))} at a time" if preset.eval_jobs > 1 else ""
-            print(f"[3/4] lerobot-eval on {preset.eval_episodes} held-out tasks per object: "
-                  f"{len(pending)} runs{together} ({', '.join(pending)})", flush=True)
+            print(
+                f"[3/4] lerobot-eval on {preset.eval_episodes} held-out tasks per object: "
+                f"{len(pending)} runs{together} ({', '.join(pending)})",
+                flush=True,
+            )
         with times.timing("lerobot-eval" + stage, work_left=bool(pending)):
             measured = lerobot_runs.side_by_side(work, preset.eval_jobs, pending, "lerobot-eval")
         for name, summary in measured.items():

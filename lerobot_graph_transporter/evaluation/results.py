@@ -113,8 +113,13 @@ def results_json(ours: dict) -> dict:
                 entry["mean_actions_successful"] = r.get("mean_actions_successful")
             if PAIRED_ERRORS in r:
                 entry[PAIRED_ERRORS] = {
-                    error: {"difference": t["difference"], "ci95": [t["ci95_low"], t["ci95_high"]],
-                            "p_value": t["p_value"], "n_frames": t["n_frames"], "n_episodes": t["n_groups"]}
+                    error: {
+                        "difference": t["difference"],
+                        "ci95": [t["ci95_low"], t["ci95_high"]],
+                        "p_value": t["p_value"],
+                        "n_frames": t["n_frames"],
+                        "n_episodes": t["n_groups"],
+                    }
                     for error, t in r[PAIRED_ERRORS].items()
                 }
             out[model][obj] = entry
@@ -235,8 +240,10 @@ def _paired_error_lines(res: dict, titles: dict[str, str]) -> list[str]:
                 f"{t['difference']:+.4f} ({t['ci95'][0]:+.4f} to {t['ci95'][1]:+.4f}) | {t['p_value']:.3f}"
                 for t in (tests["e_pick"], tests["e_place"])
             ]
-            rows.append(f"| {titles.get(model, model)} | {obj} | {' | '.join(cells)} | "
-                        f"{tests['e_pick']['n_frames']} / {tests['e_pick']['n_episodes']} |")
+            rows.append(
+                f"| {titles.get(model, model)} | {obj} | {' | '.join(cells)} | "
+                f"{tests['e_pick']['n_frames']} / {tests['e_pick']['n_episodes']} |"
+            )
     if not rows:
         return []
     reference = titles[REFERENCE]
@@ -289,7 +296,10 @@ def _paired_lines(ours: dict, titles: dict[str, str], reference: str = REFERENCE
 def _success_shape_lines(ours: dict, titles: dict[str, str]) -> list[str]:
     """Each row's success on the held-out tasks of each goal shape (every row ran the same tasks)."""
     return _per_shape_tables(
-        ours, titles, "success_by_shape", ("n_tasks", "tasks"),
+        ours,
+        titles,
+        "success_by_shape",
+        ("n_tasks", "tasks"),
         "Success per goal shape, {obj} (solved of the held-out tasks of each)",
         lambda part: f"{part['successes']} ({cell(part['success_rate'], pct=True)})",
     )
@@ -299,7 +309,10 @@ def _shape_lines(ours: dict, titles: dict[str, str]) -> list[str]:
     """Each row's imitation errors over the test frames of each goal shape: which goals a model
     misses, beside the success per row."""
     return _per_shape_tables(
-        ours, titles, "by_shape", ("n_frames", "frames"),
+        ours,
+        titles,
+        "by_shape",
+        ("n_frames", "frames"),
         "Imitation error per goal shape, {obj} (e_pick / e_place on the test split's frames of each)",
         lambda part: f"{cell(part['e_pick'])} / {cell(part['e_place'])}",
     )
@@ -328,8 +341,9 @@ def _per_shape_tables(
             "",
             "## " + heading.format(obj=obj),
             "",
-            "| model | " + " | ".join(f"{s} ({counts[s]} {unit[:-1] if counts[s] == 1 else unit})"
-                                      for s in shapes) + " |",
+            "| model | "
+            + " | ".join(f"{s} ({counts[s]} {unit[:-1] if counts[s] == 1 else unit})" for s in shapes)
+            + " |",
             "|---|" + "---|" * len(shapes),
         ]
         for model, by_shape in rows:
