@@ -170,6 +170,37 @@ def test_imitation_command_prints_each_goal_shape(trained, tiny_dataset, tmp_pat
             assert f"| {obj} | {shape} | {part['e_pick']:.3f} |" in printed
 
 
+def test_imitation_warns_when_the_split_holds_tasks_the_checkpoint_trained_on(
+    trained, tiny_dataset, tmp_path, capsys
+):
+    from lerobot_graph_transporter.cli import main as cli_main
+    from lerobot_graph_transporter.demonstrations.generate import episodes_of
+    from lerobot_graph_transporter.evaluation.imitation import seen_in_training
+
+    ckpt = trained / "checkpoints" / "last" / "pretrained_model"
+    assert seen_in_training(ckpt, tiny_dataset, "test") == []  # trained on the train split alone
+    assert seen_in_training(ckpt, tiny_dataset, "train") == episodes_of(tiny_dataset, "train")
+    # the same checkpoint as lerobot-train records it without --dataset.episodes: every split seen
+    everything = tmp_path / "pretrained_model"
+    shutil.copytree(ckpt, everything)
+    config = json.loads((everything / "train_config.json").read_text())
+    config["dataset"]["episodes"] = None
+    (everything / "train_config.json").write_text(json.dumps(config))
+    test = episodes_of(tiny_dataset, "test")
+    assert seen_in_training(everything, tiny_dataset, "test") == test
+    for path, warned in ((ckpt, False), (everything, True)):
+        argv = ["imitation", f"--policy.path={path}", f"--dataset.root={tiny_dataset}"]
+        assert (
+            cli_main(
+                [*argv, f"--dataset.repo_id={TINY_REPO_ID}", f"--output={tmp_path / f'e_{warned}.json'}"]
+            )
+            == 0
+        )
+        err = capsys.readouterr().err
+        assert (f"warning: {len(test)} of the {len(test)} test episodes" in err) is warned, err
+        assert ("not a held-out one" in err) is warned
+
+
 def test_resume_continues_a_run(trained, tiny_dataset):
     """lerobot_runs.train resumes from the last checkpoint instead of starting over."""
     copy = trained.parent / "resumed"

@@ -1090,3 +1090,48 @@ def test_a_timed_stage_is_on_disk_while_it_runs_and_counts_once_after_an_error(t
         time.sleep(0.05)
     assert "generate" not in StageTimes(path).seconds
     assert not list(tmp_path.glob("*.partial"))
+
+
+def _sidecar(root, episodes):
+    (root / "meta").mkdir(parents=True)
+    rows = [
+        dict(zip(("episode_index", "object", "seed", "split", "goal_shape"), e, strict=True))
+        for e in episodes
+    ]
+    (root / "meta" / "graph_transporter.json").write_text(json.dumps({"episodes": rows}))
+    return root
+
+
+def test_tasks_a_checkpoint_trained_on_are_found_in_another_datasets_split(tmp_path):
+    from lerobot_graph_transporter.evaluation.imitation import seen_in_training
+
+    train = _sidecar(
+        tmp_path / "train_data",
+        [(0, "rope", 10, "train", "line"), (1, "rope", 11, "test", "L"), (2, "ring", 10, "test", "circle")],
+    )
+    # the same tasks at other indices, one seed under another goal shape, one older row without a shape
+    measured = _sidecar(
+        tmp_path / "measured",
+        [
+            (0, "rope", 11, "test", "L"),
+            (1, "ring", 10, "test", "circle"),
+            (2, "rope", 11, "test", "N"),
+            (3, "rope", 10, "test", None),
+            (4, "rope", 99, "test", "line"),
+            (5, "rope", 10, "val", "line"),
+        ],
+    )
+    ckpt = tmp_path / "ckpt"
+    ckpt.mkdir()
+    assert seen_in_training(ckpt, measured, "test") == []  # no train_config.json: nothing known
+
+    def trained_on(episodes, root=train):
+        (ckpt / "train_config.json").write_text(
+            json.dumps({"dataset": {"root": str(root), "episodes": episodes}})
+        )
+        return seen_in_training(ckpt, measured, "test")
+
+    assert trained_on([0]) == [3]  # rope seed 10, its shape not recorded in the measured row
+    assert trained_on([0, 1]) == [0, 3]
+    assert trained_on(None) == [0, 1, 3]  # lerobot-train without --dataset.episodes: every split
+    assert trained_on(None, root=tmp_path / "gone") == []  # training data no longer here

@@ -202,7 +202,9 @@ def _bead_colors(asked: str | None, dataset_root: Path | None, policy_path: Path
             "model on the kind of images it was trained on (leave --bead-colors out to follow the dataset)"
         )
     if asked is None and theirs is None and policy_path is not None:
-        trained_on = _training_dataset(Path(policy_path))
+        from lerobot_graph_transporter.evaluation.imitation import training_data
+
+        trained_on = (training_data(policy_path) or (None,))[0]
         if trained_on is not None and (trained_on / SIDECAR).is_file():
             theirs = dataset_bead_colors(trained_on)
             print(
@@ -211,20 +213,6 @@ def _bead_colors(asked: str | None, dataset_root: Path | None, policy_path: Path
                 flush=True,
             )
     return asked or theirs or "uniform"
-
-
-def _training_dataset(policy_path: Path) -> Path | None:
-    """The ``--dataset.root`` a checkpoint was trained on, from lerobot-train's ``train_config.json``
-    beside it; None where it is not recorded (a Hub download names the trainer's own paths, which
-    are then not here, and the caller finds no dataset there)."""
-    config = policy_path / "train_config.json"
-    if not config.is_file():
-        return None
-    try:
-        root = json.loads(config.read_text()).get("dataset", {}).get("root")
-    except (json.JSONDecodeError, AttributeError):
-        return None
-    return Path(root) if root else None
 
 
 def load_run(label: str, path: Path) -> dict:

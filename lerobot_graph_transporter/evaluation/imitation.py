@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -9,7 +11,12 @@ import torch
 from gym_deformable import camera
 from gym_deformable.tasks import goal_shapes_for
 
-from lerobot_graph_transporter.demonstrations.generate import VIDEO_BACKEND, episode_goal_shapes, load_sidecar
+from lerobot_graph_transporter.demonstrations.generate import (
+    SIDECAR,
+    VIDEO_BACKEND,
+    episode_goal_shapes,
+    load_sidecar,
+)
 from lerobot_graph_transporter.evaluation.metrics import imitation_error
 from lerobot_graph_transporter.inference_overrides import InferenceOverrides
 
@@ -32,6 +39,65 @@ def load_policy(path: str | Path, device: str = "cpu", overrides: InferenceOverr
         preprocessor_overrides={"device_processor": {"device": device}},
     )
     return policy, preprocessor, postprocessor
+
+
+def training_data(policy_path: str | Path) -> tuple[Path, list[int] | None] | None:
+    """The ``--dataset.root`` and ``--dataset.episodes`` (None: every episode) a checkpoint was
+    trained on, from lerobot-train's ``train_config.json`` beside it; None where that is not
+    recorded (a Hub repo id). A download names the trainer's own paths, which the caller then
+    finds missing here."""
+    config = Path(policy_path) / "train_config.json"
+    if not config.is_file():
+        return None
+    try:
+        dataset = json.loads(config.read_text()).get("dataset") or {}
+        root, episodes = dataset.get("root"), dataset.get("episodes")
+    except (json.JSONDecodeError, AttributeError):
+        return None
+    if not root:
+        return None
+    return Path(root), None if episodes is None else [int(e) for e in episodes]
+
+
+def seen_in_training(policy_path: str | Path, root: str | Path, split: str) -> list[int]:
+    """Episodes of ``root``'s ``split`` whose task the checkpoint was trained on: the same object
+    and env seed (and goal shape, where both datasets record it) among its training episodes, in
+    any dataset made by ``generate`` (a copy, a merge, another rendering of the same tasks). An
+    error measured on them is not a held-out one: ``lerobot-train`` without ``--dataset.episodes``
+    trains on every split. Empty where the training data is not recorded or no longer there."""
+    trained = training_data(policy_path)
+    if trained is None or not (trained[0] / SIDECAR).is_file():
+        return []
+    train_root, train_episodes = trained
+    chosen = None if train_episodes is None else set(train_episodes)
+    shapes: dict[tuple[str, int], set] = {}
+    for e in load_sidecar(train_root)["episodes"]:
+        if chosen is None or e["episode_index"] in chosen:
+            shapes.setdefault((e["object"], e["seed"]), set()).add(e.get("goal_shape"))
+    seen = []
+    for e in load_sidecar(Path(root))["episodes"]:
+        theirs = shapes.get((e["object"], e["seed"]))
+        if e["split"] != split or theirs is None:
+            continue
+        if e.get("goal_shape") is None or None in theirs or e["goal_shape"] in theirs:
+            seen.append(e["episode_index"])
+    return sorted(seen)
+
+
+def warn_if_seen_in_training(policy_path: str | Path, root: str | Path, split: str, n_episodes: int) -> None:
+    """Say so on stderr when a split measured as held out holds tasks the checkpoint trained on."""
+    if split == "train" or not (seen := seen_in_training(policy_path, root, split)):
+        return
+    train_root, train_episodes = training_data(policy_path)
+    which = "every episode" if train_episodes is None else "the episodes it lists"
+    print(
+        f"warning: {len(seen)} of the {n_episodes} {split} episodes of {root} are tasks {policy_path} "
+        f"was trained on (its train_config.json: {train_root}, {which}), so their imitation error is "
+        "not a held-out one; train on the train split alone: "
+        f'--dataset.episodes="$(graph-transporter episodes --root {train_root} --split train)"',
+        file=sys.stderr,
+        flush=True,
+    )
 
 
 FRAME_FIELDS = ("pick", "place", "episode", "shape")
@@ -58,6 +124,7 @@ def frame_errors(
     episode_object = {e["episode_index"]: e["object"] for e in sidecar["episodes"] if e["split"] == split}
     if not episode_object:
         raise ValueError(f"{root} has no episodes in split {split!r}")
+    warn_if_seen_in_training(policy_path, root, split, len(episode_object))
     episode_shape = episode_goal_shapes(Path(root), split, progress=progress)
     policy, preprocessor, _ = load_policy(policy_path, device, overrides)
     dataset = LeRobotDataset(repo_id, root=root, episodes=sorted(episode_object), video_backend=VIDEO_BACKEND)
