@@ -42,6 +42,7 @@ from lerobot_graph_transporter.demonstrations.plan import (
     TaskSpec,
     parse_range,
 )
+from lerobot_graph_transporter.folder_lock import hold_folder
 
 SIDECAR = "meta/graph_transporter.json"
 FINGERPRINTS_FILE = "simulation_fingerprints.txt"
@@ -219,47 +220,60 @@ def generate(
     selected = parse_range(task_range, len(tasks))
     _check_root(root, staging, plan, selected)
     report = GenerationReport(root=root, n_tasks=len(selected))
-    if (root / SIDECAR).exists():
-        report.already_complete = True
-        _fill_report(report, json.loads((root / SIDECAR).read_text()))
+    if _completed(root, report):
         return report
     if plan.behaviour_policy is not None:
         _check_behaviour(plan.behaviour())
 
-    staging.mkdir(parents=True, exist_ok=True)
-    plan.save(staging / "plan.json")
-    done = finished_indices(staging)
-    _note_simulation_build(staging, len(done))
-    todo = [tasks[i] for i in selected if i not in done]
-    start = time.perf_counter()
-    actions = 0
-    bar = tqdm(
-        total=len(selected),
-        initial=len(selected) - len(todo),
-        desc="tasks",
-        unit="task",
-        disable=not progress,
-        dynamic_ncols=True,
-    )
-    statuses: Counter[str] = Counter()
-    solved_so_far = 0
-    for _, status, n_actions, solved in _run_tasks(todo, plan, staging, workers):
-        statuses[status] += 1
-        solved_so_far += solved
-        actions += n_actions
-        bar.update(1)
-        postfix = {"actions": actions, "act_per_s": f"{actions / max(time.perf_counter() - start, 1e-9):.1f}"}
-        if plan.behaviour_policy is None:
-            postfix["lost"] = statuses[STATUS_DROPPED]
-        else:  # the behaviour policy's own success so far, this run's tasks only
-            postfix["solved"] = f"{solved_so_far}/{statuses[STATUS_KEPT]}"
-        bar.set_postfix(postfix)
-    bar.close()
-    _assemble(root, repo_id, plan, selected, staging, progress)
-    _fill_report(report, json.loads((root / SIDECAR).read_text()))
-    report.seconds = time.perf_counter() - start
-    write_sequence_length_figure(root, report.lengths, rollouts=plan.behaviour_policy is not None)
+    # one run at a time: a second into the same root would assemble the same dataset at once
+    with hold_folder(staging, "generate"):
+        if _completed(root, report):  # finished by another run while this one started
+            return report
+        plan.save(staging / "plan.json")
+        done = finished_indices(staging)
+        _note_simulation_build(staging, len(done))
+        todo = [tasks[i] for i in selected if i not in done]
+        start = time.perf_counter()
+        actions = 0
+        bar = tqdm(
+            total=len(selected),
+            initial=len(selected) - len(todo),
+            desc="tasks",
+            unit="task",
+            disable=not progress,
+            dynamic_ncols=True,
+        )
+        statuses: Counter[str] = Counter()
+        solved_so_far = 0
+        for _, status, n_actions, solved in _run_tasks(todo, plan, staging, workers):
+            statuses[status] += 1
+            solved_so_far += solved
+            actions += n_actions
+            bar.update(1)
+            postfix = {
+                "actions": actions,
+                "act_per_s": f"{actions / max(time.perf_counter() - start, 1e-9):.1f}",
+            }
+            if plan.behaviour_policy is None:
+                postfix["lost"] = statuses[STATUS_DROPPED]
+            else:  # the behaviour policy's own success so far, this run's tasks only
+                postfix["solved"] = f"{solved_so_far}/{statuses[STATUS_KEPT]}"
+            bar.set_postfix(postfix)
+        bar.close()
+        _assemble(root, repo_id, plan, selected, staging, progress)
+        _fill_report(report, json.loads((root / SIDECAR).read_text()))
+        report.seconds = time.perf_counter() - start
+        write_sequence_length_figure(root, report.lengths, rollouts=plan.behaviour_policy is not None)
     return report
+
+
+def _completed(root: Path, report: GenerationReport) -> bool:
+    """Whether ``root`` holds the assembled dataset already (its report then filled from it)."""
+    if not (root / SIDECAR).exists():
+        return False
+    report.already_complete = True
+    _fill_report(report, json.loads((root / SIDECAR).read_text()))
+    return True
 
 
 def _simulation_builds(staging: Path) -> list[str]:

@@ -50,6 +50,7 @@ from lerobot_graph_transporter.evaluation.results import (
     results_markdown,
     write_results,
 )
+from lerobot_graph_transporter.folder_lock import hold_folder
 from lerobot_graph_transporter.inference_overrides import InferenceOverrides, parse_settings
 from lerobot_graph_transporter.keypoint_pretraining import DetectorTraining, pretrain_detector
 
@@ -266,7 +267,14 @@ class StageTimes:
         return f"{total / 60:.1f} min in all ({parts})"
 
 
-def reproduce(
+def reproduce(output_dir: Path, *args, **kwargs) -> dict:
+    """The whole experiment into ``output_dir``, one run at a time there (``folder_lock``): a second
+    run into the same folder would train the same checkpoints at once. Arguments: ``_reproduce``'s."""
+    with hold_folder(Path(output_dir), "reproduce"):
+        return _reproduce(output_dir, *args, **kwargs)
+
+
+def _reproduce(
     output_dir: Path,
     preset: Preset,
     preset_name: str,

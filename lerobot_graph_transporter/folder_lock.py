@@ -1,0 +1,51 @@
+"""One run at a time per output folder.
+
+``generate`` and ``reproduce`` resume from what an earlier run left in their folder, so a second
+run started into the same folder while the first still works (a resume typed in another terminal)
+would write the same files at once: two trainings into one checkpoint folder, two assemblies of
+one dataset. The second run stops at once instead, naming the first. The lock is ``flock`` on a
+file in the folder: the system drops it when its holder exits, however it ends (Ctrl-C, a kill),
+so an interrupted run never leaves a stale lock behind for the resume to trip over."""
+
+from __future__ import annotations
+
+import fcntl
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+LOCK_FILE = ".graph_transporter.lock"
+
+
+class FolderInUse(ValueError):
+    """Another run holds the folder (a ValueError, so the command line prints it as an error)."""
+
+
+@contextmanager
+def hold_folder(folder: Path, command: str) -> Iterator[None]:
+    """Hold ``folder`` (created if missing) for this process while the block runs. A file system
+    without ``flock`` support is used unlocked, as before this lock existed."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    handle = open(folder / LOCK_FILE, "a+")  # held open for the whole block
+    try:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "another process"
+            raise FolderInUse(
+                f"{folder} is in use by {holder}: wait for it to end (it resumes from the same "
+                "folder, so nothing is gained by a second run) or stop it, or give another folder"
+            ) from None
+        except OSError:
+            pass  # no flock here (some network file systems): unlocked
+        else:
+            handle.seek(0)
+            handle.truncate()
+            handle.write(f"graph-transporter {command} (pid {os.getpid()})\n")
+            handle.flush()
+        yield
+    finally:
+        handle.close()  # releases the lock

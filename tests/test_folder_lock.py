@@ -1,0 +1,75 @@
+"""One run at a time per output folder (``folder_lock``): a second run stops at once, naming the
+first, and a killed run leaves no lock behind."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from lerobot_graph_transporter.folder_lock import LOCK_FILE, FolderInUse, hold_folder
+
+
+def test_a_second_hold_of_a_held_folder_stops_and_names_the_first(tmp_path):
+    folder = tmp_path / "out"
+    with hold_folder(folder, "reproduce"):
+        assert (folder / LOCK_FILE).read_text() == f"graph-transporter reproduce (pid {os.getpid()})\n"
+        with pytest.raises(
+            FolderInUse, match=rf"in use by graph-transporter reproduce \(pid {os.getpid()}\)"
+        ):
+            with hold_folder(folder, "reproduce"):
+                pytest.fail("entered a held folder")
+    with hold_folder(folder, "generate"):  # released on leaving the block
+        assert "generate" in (folder / LOCK_FILE).read_text()
+
+
+def test_a_killed_holder_leaves_no_stale_lock(tmp_path):
+    folder = tmp_path / "out"
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            textwrap.dedent(f"""
+                import sys, time
+                from lerobot_graph_transporter.folder_lock import hold_folder
+                with hold_folder({str(folder)!r}, "reproduce"):
+                    print("held", flush=True)
+                    time.sleep(600)
+            """),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(FolderInUse, match=f"pid {holder.pid}"):
+            with hold_folder(folder, "reproduce"):
+                pass
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait(timeout=60)
+    with hold_folder(folder, "reproduce"):  # the kill released it
+        pass
+
+
+def test_generate_and_reproduce_refuse_a_folder_another_run_is_writing(tmp_path, capsys):
+    from lerobot_graph_transporter.cli import main
+    from lerobot_graph_transporter.demonstrations.generate import generate, staging_dir
+    from lerobot_graph_transporter.demonstrations.plan import GenerationPlan
+
+    root = tmp_path / "data"
+    with hold_folder(staging_dir(root), "generate"):
+        with pytest.raises(FolderInUse):
+            generate(root, "local/x", GenerationPlan(tasks_per_object=2, seed=0), progress=False)
+    assert not (staging_dir(root) / "plan.json").exists() and not root.exists()  # nothing written
+
+    out = tmp_path / "reproduce"
+    with hold_folder(out, "reproduce"):
+        assert main(["reproduce", "--preset", "demo", "--output-dir", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"graph-transporter reproduce: error: {out} is in use by graph-transporter reproduce" in err
+    assert sorted(p.name for p in out.iterdir()) == [LOCK_FILE]  # nothing started
