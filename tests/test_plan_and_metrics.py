@@ -521,6 +521,14 @@ def _fake_measurements(monkeypatch, reproduce_module, solved_for) -> tuple[list,
     return rows, runs
 
 
+def _demo_reproduce(reproduce_module, tmp_path, **options) -> dict:
+    """``reproduce`` at the demo preset into ``tmp_path``'s out/ and results/, quietly."""
+    preset = reproduce_module.PRESETS["demo"]
+    return reproduce_module.reproduce(
+        tmp_path / "out", preset, "demo", tmp_path / "results", progress=False, **options
+    )
+
+
 def test_reproduce_adds_a_row_per_inference_masks_setting_of_the_same_checkpoint(monkeypatch, tmp_path):
     """The extra rows re-evaluate the trained Graph-Transporter (no training) with the override,
     each in its own caches, and reach results.json/md and the paired table."""
@@ -530,12 +538,9 @@ def test_reproduce_adds_a_row_per_inference_masks_setting_of_the_same_checkpoint
         monkeypatch, reproduce_module, lambda overrides: [overrides.inference_masks is not None] * 3 + [True]
     )
     preset = reproduce_module.PRESETS["demo"]
-    ours = reproduce_module.reproduce(
-        tmp_path / "out",
-        preset,
-        "demo",
-        tmp_path / "results",
-        progress=False,
+    ours = _demo_reproduce(
+        reproduce_module,
+        tmp_path,
         inference_mask_rows=("pick_only",),
     )
     # nothing trained for the extra row; the two models side by side, the cores shared out
@@ -576,27 +581,19 @@ def test_reproduce_adds_a_row_per_inference_masks_setting_of_the_same_checkpoint
     runs.clear()
     left = ("baseline", "ring")
     monkeypatch.setattr(reproduce_module, "eval_done", lambda out: (out.parent.name, out.name) != left)
-    reproduce_module.reproduce(
-        tmp_path / "out", preset, "demo", tmp_path / "results", progress=False, inference_mask_rows=()
-    )
+    _demo_reproduce(reproduce_module, tmp_path, inference_mask_rows=())
     assert {threads for _, _, threads in runs} == {None}
     with pytest.raises(ValueError, match="unknown inference_masks rows"):
-        reproduce_module.reproduce(
-            tmp_path / "out",
-            preset,
-            "demo",
-            tmp_path / "results",
-            progress=False,
+        _demo_reproduce(
+            reproduce_module,
+            tmp_path,
             inference_mask_rows=("as_trained",),
         )
     with pytest.raises(ValueError, match="train it too"):
-        reproduce_module.reproduce(
-            tmp_path / "out",
-            preset,
-            "demo",
-            tmp_path / "results",
+        _demo_reproduce(
+            reproduce_module,
+            tmp_path,
             models=("baseline",),
-            progress=False,
             inference_mask_rows=("none",),
         )
 
@@ -620,13 +617,9 @@ def test_reproduce_pairs_every_rows_imitation_errors_with_graph_transporters_fra
         return {"rope": {"e_pick": pick[0], "e_place": 0.05}}
 
     monkeypatch.setattr(reproduce_module, "imitation_errors", imitation)
-    preset = reproduce_module.PRESETS["demo"]
-    ours = reproduce_module.reproduce(
-        tmp_path / "out",
-        preset,
-        "demo",
-        tmp_path / "results",
-        progress=False,
+    ours = _demo_reproduce(
+        reproduce_module,
+        tmp_path,
         inference_mask_rows=("pick_only",),
     )
     assert asked == [True, True, True]
@@ -651,13 +644,9 @@ def test_reproduce_adds_a_test_time_augmentation_row_for_every_row(monkeypatch, 
         reproduce_module,
         lambda overrides: [overrides.test_time_augmentation is not None] * 2 + [False, True],
     )
-    preset = reproduce_module.PRESETS["demo"]
-    ours = reproduce_module.reproduce(
-        tmp_path / "out",
-        preset,
-        "demo",
-        tmp_path / "results",
-        progress=False,
+    ours = _demo_reproduce(
+        reproduce_module,
+        tmp_path,
         inference_mask_rows=("pick_only",),
         test_time_augmentation_rows=("dihedral",),
     )
@@ -693,12 +682,9 @@ def test_reproduce_adds_a_test_time_augmentation_row_for_every_row(monkeypatch, 
     assert f"| Transporter without graph{suffix} | rope | n/a | 75 % |" in md
     assert f"| Graph-Transporter{suffix} | rope | 2 | 0 | {mcnemar_exact_p(2, 0):.3f} |" in md
     with pytest.raises(ValueError, match="unknown test_time_augmentation rows"):
-        reproduce_module.reproduce(
-            tmp_path / "out",
-            preset,
-            "demo",
-            tmp_path / "results",
-            progress=False,
+        _demo_reproduce(
+            reproduce_module,
+            tmp_path,
             test_time_augmentation_rows=("none",),
         )
 
@@ -936,13 +922,9 @@ def test_reproduce_rows_re_evaluate_a_trained_model_with_any_inference_settings(
     best = InferenceOverrides(inference_masks="pick_only", place_source="chain", chain_links="on_object")
     plain = InferenceOverrides(place_source="chain")
     rows = (("graph_transporter", best), ("baseline", plain), ("graph_transporter", best))
-    preset = reproduce_module.PRESETS["demo"]
-    ours = reproduce_module.reproduce(
-        tmp_path / "out",
-        preset,
-        "demo",
-        tmp_path / "results",
-        progress=False,
+    ours = _demo_reproduce(
+        reproduce_module,
+        tmp_path,
         inference_mask_rows=(),
         test_time_augmentation_rows=("dihedral",),
         rows=rows,
@@ -976,12 +958,9 @@ def test_reproduce_rows_re_evaluate_a_trained_model_with_any_inference_settings(
     ]
     # resumed with every run done: nothing runs again (the stand-in reads them) and no time is added
     monkeypatch.setattr(reproduce_module, "eval_done", lambda out: True)
-    reproduce_module.reproduce(
-        tmp_path / "out",
-        preset,
-        "demo",
-        tmp_path / "results",
-        progress=False,
+    _demo_reproduce(
+        reproduce_module,
+        tmp_path,
         inference_mask_rows=(),
         test_time_augmentation_rows=("dihedral",),
         rows=rows,

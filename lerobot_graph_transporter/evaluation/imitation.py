@@ -65,7 +65,10 @@ def seen_in_training(policy_path: str | Path, root: str | Path, split: str) -> l
     any dataset made by ``generate`` (a copy, a merge, another rendering of the same tasks). An
     error measured on them is not a held-out one: ``lerobot-train`` without ``--dataset.episodes``
     trains on every split. Empty where the training data is not recorded or no longer there."""
-    trained = training_data(policy_path)
+    return _seen(training_data(policy_path), root, split)
+
+
+def _seen(trained: tuple[Path, list[int] | None] | None, root: str | Path, split: str) -> list[int]:
     if trained is None or not (trained[0] / SIDECAR).is_file():
         return []
     train_root, train_episodes = trained
@@ -86,9 +89,10 @@ def seen_in_training(policy_path: str | Path, root: str | Path, split: str) -> l
 
 def warn_if_seen_in_training(policy_path: str | Path, root: str | Path, split: str, n_episodes: int) -> None:
     """Say so on stderr when a split measured as held out holds tasks the checkpoint trained on."""
-    if split == "train" or not (seen := seen_in_training(policy_path, root, split)):
+    trained = training_data(policy_path)  # read once, for the check and the message
+    if split == "train" or not (seen := _seen(trained, root, split)):
         return
-    train_root, train_episodes = training_data(policy_path)
+    train_root, train_episodes = trained
     which = "every episode" if train_episodes is None else "the episodes it lists"
     print(
         f"warning: {len(seen)} of the {n_episodes} {split} episodes of {root} are tasks {policy_path} "
