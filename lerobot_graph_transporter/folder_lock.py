@@ -3,9 +3,11 @@
 ``generate`` and ``reproduce`` resume from what an earlier run left in their folder, so a second
 run started into the same folder while the first still works (a resume typed in another terminal)
 would write the same files at once: two trainings into one checkpoint folder, two assemblies of
-one dataset. The second run stops at once instead, naming the first. The lock is ``flock`` on a
-file in the folder: the system drops it when its holder exits, however it ends (Ctrl-C, a kill),
-so an interrupted run never leaves a stale lock behind for the resume to trip over."""
+one dataset. The second run stops at once instead, naming the first; ``evaluate`` holds one lock
+per measurement (its settings keep files of their own, so two settings may share a folder). The
+lock is ``flock`` on a file in the folder: the system drops it when its holder exits, however it
+ends (Ctrl-C, a kill), so an interrupted run never leaves a stale lock behind for the resume to
+trip over."""
 
 from __future__ import annotations
 
@@ -23,12 +25,13 @@ class FolderInUse(ValueError):
 
 
 @contextmanager
-def hold_folder(folder: Path, command: str) -> Iterator[None]:
-    """Hold ``folder`` (created if missing) for this process while the block runs. A file system
-    without ``flock`` support is used unlocked, as before this lock existed."""
+def hold_folder(folder: Path, command: str, lock_file: str = LOCK_FILE) -> Iterator[None]:
+    """Hold ``folder`` (created if missing) for this process while the block runs; another
+    ``lock_file`` holds one measurement of a folder that keeps several (``evaluate``'s settings).
+    A file system without ``flock`` support is used unlocked, as before this lock existed."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    handle = open(folder / LOCK_FILE, "a+")  # held open for the whole block
+    handle = open(folder / lock_file, "a+")  # held open for the whole block
     try:
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)

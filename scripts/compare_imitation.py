@@ -24,7 +24,7 @@ import argparse
 import json
 from pathlib import Path
 
-from lerobot_graph_transporter.evaluation.commands import PAIRED_ERROR_HEADER, paired_error_row
+from lerobot_graph_transporter.evaluation.compare import PAIRED_ERROR_HEADER, paired_error_row
 from lerobot_graph_transporter.evaluation.imitation import frame_errors
 from lerobot_graph_transporter.evaluation.metrics import paired_errors
 from lerobot_graph_transporter.inference_overrides import labelled_overrides

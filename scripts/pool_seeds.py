@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import argparse
 
-from lerobot_graph_transporter.evaluation.commands import common_objects, load_group
+from lerobot_graph_transporter.evaluation.compare import add_run_group_arguments, common_objects, load_group
 from lerobot_graph_transporter.evaluation.metrics import (
     fisher_exact_p,
     mcnemar_exact_p,
@@ -62,14 +62,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument(
-        "groups", nargs="+", metavar="LABEL=PATH[,PATH...]", help="the first is the reference"
-    )
+    add_run_group_arguments(parser, seed=False, first_is_reference=True)
     args = parser.parse_args()
-    groups = dict(load_group(g) for g in args.groups)
-    if len(groups) < 2:
-        parser.error("need at least two groups")
     try:
+        groups = dict(load_group(g) for g in args.runs)
+        if len(groups) < 2:
+            parser.error("need at least two groups")
         print(pooled_table(groups))
     except ValueError as err:
         parser.error(str(err))

@@ -32,7 +32,7 @@ from gym_deformable.tasks import goal_shapes_for
 
 from lerobot_graph_transporter.demonstrations.episodes import oracle_episode_at
 from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED
-from lerobot_graph_transporter.evaluation.commands import common_objects, load_group
+from lerobot_graph_transporter.evaluation.compare import add_run_group_arguments, common_objects, load_group
 
 Task = tuple[str, int, tuple[str, ...] | None]  # object, seed, goal shapes drawn from
 
@@ -155,18 +155,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument(
-        "runs",
-        nargs="+",
-        metavar="LABEL=PATH[,PATH...]",
-        help="evaluate's summary.json or a lerobot-eval folder; commas pool task sets",
-    )
-    parser.add_argument(
-        "--seed",
-        type=int,
-        default=EVAL_SEED,
-        help=f"first task's seed for files that do not record one (default {EVAL_SEED})",
-    )
+    add_run_group_arguments(parser)
     parser.add_argument(
         "--bins",
         default="0-2,3-4,5-6,7-9,10-20",

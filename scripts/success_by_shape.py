@@ -24,7 +24,7 @@ from collections import Counter
 
 from lerobot_graph_transporter.demonstrations.episodes import goal_shape_at
 from lerobot_graph_transporter.evaluation.checkpoint import EVAL_SEED, success_by_shape
-from lerobot_graph_transporter.evaluation.commands import common_objects, load_group
+from lerobot_graph_transporter.evaluation.compare import add_run_group_arguments, common_objects, load_group
 from lerobot_graph_transporter.evaluation.results import OBJECTS
 
 
@@ -94,18 +94,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument(
-        "runs",
-        nargs="+",
-        metavar="LABEL=PATH[,PATH...]",
-        help="evaluate's summary.json or a lerobot-eval folder; commas pool task sets",
-    )
-    parser.add_argument(
-        "--seed",
-        type=int,
-        default=EVAL_SEED,
-        help=f"first task's seed for files that do not record one (default {EVAL_SEED})",
-    )
+    add_run_group_arguments(parser)
     args = parser.parse_args()
     try:
         print(shape_table(dict(load_group(text) for text in args.runs), args.seed))

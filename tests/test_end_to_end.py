@@ -429,19 +429,21 @@ def test_evaluate_with_other_inference_masks_keeps_its_own_measurements(trained,
         # lerobot-eval itself ran the policy with the override on top of the checkpoint's config
         assert "'inference_masks': 'pick_only'" in (out / "eval_masks_pick_only" / f"{obj}.log").read_text()
     # test-time augmentation is another measurement again, and reaches lerobot-eval the same way
-    assert cli_main([*args[:-1], "--policy.test_time_augmentation=dihedral"]) == 0
+    # (one object from here on: each setting's path to lerobot-eval is the same for both)
+    assert cli_main([*args[:-1], "--policy.test_time_augmentation=dihedral", "--objects", "rope"]) == 0
     summary = json.loads((out / "summary_tta_dihedral.json").read_text())
     assert summary["test_time_augmentation"] == "dihedral" and summary["inference_masks"] is None
     assert (out / "imitation_test_tta_dihedral.json").exists()
     log = (out / "eval_tta_dihedral" / "rope.log").read_text()
     assert "'test_time_augmentation': 'dihedral'" in log and "'inference_masks': 'as_trained'" in log
     # so is the chain place, which lerobot-eval gets as one more override
-    assert cli_main([*args[:-1], "--policy.place_source=chain"]) == 0
+    assert cli_main([*args[:-1], "--policy.place_source=chain", "--objects", "ring", "--no-imitation"]) == 0
     summary = json.loads((out / "summary_place_chain.json").read_text())
     assert summary["place_source"] == "chain" and summary["ring"]["n_tasks"] == 1
     assert "'place_source': 'chain'" in (out / "eval_place_chain" / "ring.log").read_text()
     # and the chain pick prior, here with chains linked along the object
-    assert cli_main([*args[:-1], "--policy.pick_prior=chain", "--policy.chain_links=on_object"]) == 0
+    chain_pick = ["--policy.pick_prior=chain", "--policy.chain_links=on_object", "--objects", "rope"]
+    assert cli_main([*args[:-1], *chain_pick, "--no-imitation"]) == 0
     summary = json.loads((out / "summary_pick_prior_chain_links_on_object.json").read_text())
     assert summary["pick_prior"] == "chain" and summary["chain_links"] == "on_object"
     assert summary["rope"]["n_tasks"] == 1
@@ -775,7 +777,7 @@ def test_compare_pairs_the_imitation_errors_kept_beside_each_evaluation(tmp_path
     assert cli_main(["compare", *runs]) == 0
     assert "mine: no imitation errors paired, measured on another dataset than ref" in capsys.readouterr().err
     # a reproduce folder's eval/<row> finds its frames in imitation/<row>.frames.json
-    from lerobot_graph_transporter.evaluation.commands import load_run
+    from lerobot_graph_transporter.evaluation.compare import load_run
 
     folder = tmp_path / "reproduce" / "eval" / "baseline"
     _fake_eval_info([f"--output_dir={folder / 'rope'}"])

@@ -73,3 +73,17 @@ def test_generate_and_reproduce_refuse_a_folder_another_run_is_writing(tmp_path,
     err = capsys.readouterr().err
     assert f"graph-transporter reproduce: error: {out} is in use by graph-transporter reproduce" in err
     assert sorted(p.name for p in out.iterdir()) == [LOCK_FILE]  # nothing started
+
+
+def test_evaluate_refuses_a_measurement_another_run_is_making(tmp_path, trained, capsys):
+    from lerobot_graph_transporter.cli import main
+
+    ckpt = trained / "checkpoints" / "last" / "pretrained_model"
+    out = tmp_path / "eval"
+    args = ["evaluate", "--policy.path", str(ckpt), "--output-dir", str(out), "--no-imitation"]
+    lock = ".graph_transporter_evaluate.lock"  # the default setting's: summary.json, eval/
+    with hold_folder(out, "evaluate of summary.json", lock):
+        assert main([*args, "--eval-episodes", "1"]) == 2
+    err = capsys.readouterr().err
+    assert f"{out} is in use by graph-transporter evaluate of summary.json" in err
+    assert sorted(p.name for p in out.iterdir()) == [lock]  # nothing started

@@ -117,7 +117,7 @@ def test_the_chain_controller_solves_a_line_to_v_task_and_the_script_reports_it(
 
     out = tmp_path / "chain.json"
     assert script.main(["--episodes", "2", "--seed", "7", "--output", str(out), "--no-progress"]) == 0
-    from lerobot_graph_transporter.evaluation.commands import load_run
+    from lerobot_graph_transporter.evaluation.compare import load_run
 
     payload = load_run("chain", out)  # the summary format the comparison tools read
     assert payload["seed"] == 7 and payload["chain_links"] == "straight"

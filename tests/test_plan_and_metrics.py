@@ -5,6 +5,7 @@ import math
 import os
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -1114,3 +1115,24 @@ def test_tasks_a_checkpoint_trained_on_are_found_in_another_datasets_split(tmp_p
     assert trained_on([0, 1]) == [0, 3]
     assert trained_on(None) == [0, 1, 3]  # lerobot-train without --dataset.episodes: every split
     assert trained_on(None, root=tmp_path / "gone") == []  # training data no longer here
+
+
+def test_a_relative_training_root_is_read_from_the_folder_the_training_ran_in(tmp_path, monkeypatch):
+    from lerobot_graph_transporter.evaluation.imitation import seen_in_training, training_data
+
+    ran_in = tmp_path / "project"
+    _sidecar(ran_in / "outputs" / "data", [(0, "rope", 10, "train", "line")])
+    measured = _sidecar(tmp_path / "measured", [(0, "rope", 10, "test", "line")])
+    ckpt = ran_in / "outputs" / "train" / "gt" / "checkpoints" / "000010" / "pretrained_model"
+    ckpt.mkdir(parents=True)
+    recorded = {"output_dir": "outputs/train/gt", "dataset": {"root": "outputs/data", "episodes": None}}
+    (ckpt / "train_config.json").write_text(json.dumps(recorded))
+    monkeypatch.chdir(tmp_path)  # not where lerobot-train ran: outputs/data does not resolve from here
+    assert training_data(ckpt) == (ran_in / "outputs" / "data", None)
+    assert seen_in_training(ckpt, measured, "test") == [0]
+    # a checkpoint moved out of its run folder: read from here, as before, and not found
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    (moved / "train_config.json").write_text(json.dumps(recorded))
+    assert training_data(moved) == (Path("outputs/data"), None)
+    assert seen_in_training(moved, measured, "test") == []

@@ -45,18 +45,34 @@ def training_data(policy_path: str | Path) -> tuple[Path, list[int] | None] | No
     """The ``--dataset.root`` and ``--dataset.episodes`` (None: every episode) a checkpoint was
     trained on, from lerobot-train's ``train_config.json`` beside it; None where that is not
     recorded (a Hub repo id). A download names the trainer's own paths, which the caller then
-    finds missing here."""
+    finds missing here; a relative root is read from the folder the training ran in."""
     config = Path(policy_path) / "train_config.json"
     if not config.is_file():
         return None
     try:
-        dataset = json.loads(config.read_text()).get("dataset") or {}
+        recorded = json.loads(config.read_text())
+        dataset = recorded.get("dataset") or {}
         root, episodes = dataset.get("root"), dataset.get("episodes")
     except (json.JSONDecodeError, AttributeError):
         return None
     if not root:
         return None
-    return Path(root), None if episodes is None else [int(e) for e in episodes]
+    root = _as_trained(Path(root), Path(policy_path), recorded.get("output_dir"))
+    return root, None if episodes is None else [int(e) for e in episodes]
+
+
+def _as_trained(root: Path, policy_path: Path, output_dir: str | None) -> Path:
+    """A relative ``--dataset.root`` as lerobot-train saw it: from the folder it ran in, which is
+    where the checkpoint's path ends in the recorded (equally relative) ``--output_dir`` (a
+    checkpoint lives in ``<output_dir>/checkpoints/<step>/pretrained_model``); from here where
+    that cannot be told (a checkpoint moved out of its run folder)."""
+    if root.is_absolute() or not output_dir or Path(output_dir).is_absolute():
+        return root
+    tail = Path(output_dir).parts
+    for folder in policy_path.resolve().parents:
+        if folder.parts[-len(tail) :] == tail:
+            return Path(*folder.parts[: -len(tail)]) / root
+    return root
 
 
 def seen_in_training(policy_path: str | Path, root: str | Path, split: str) -> list[int]:
