@@ -475,6 +475,12 @@ def _fake_eval_info(cmd: list[str]) -> Path:
     return out
 
 
+def _two_tasks_args(ckpt: Path, out: Path, *extra: str) -> list[str]:
+    """``graph-transporter evaluate`` of ``ckpt`` on two held-out tasks per object, for the tests
+    whose measurements are faked (``_fake_eval_info``'s two episodes)."""
+    return ["evaluate", f"--policy.path={ckpt}", f"--output-dir={out}", "--eval-episodes=2", *extra]
+
+
 def _faked_eval_commands(monkeypatch) -> list[list[str]]:
     """Every lerobot-eval command evaluate runs from now on, each answered by ``_fake_eval_info``."""
     commands: list[list[str]] = []
@@ -583,13 +589,7 @@ def test_evaluate_goal_shapes_draws_other_tasks_into_their_own_folders(tmp_path,
 
     commands = _faked_eval_commands(monkeypatch)
     ckpt = _checkpoint_files(tmp_path / "ckpt")
-    args = [
-        "evaluate",
-        f"--policy.path={ckpt}",
-        f"--output-dir={tmp_path}",
-        "--eval-episodes=2",
-        "--no-imitation",
-    ]
+    args = _two_tasks_args(ckpt, tmp_path, "--no-imitation")
     assert cli_main([*args, "--objects", "rope"]) == 0
     assert not any(a.startswith("--env.goal_shapes") for a in commands[-1])
     assert cli_main([*args, "--objects", "rope", "--goal-shapes", "V", "N"]) == 0
@@ -640,15 +640,7 @@ def test_evaluate_bead_colors_follow_the_dataset_into_their_own_folders(tmp_path
 
     commands = _faked_eval_commands(monkeypatch)
     ckpt = _checkpoint_files(tmp_path / "ckpt")
-    args = [
-        "evaluate",
-        f"--policy.path={ckpt}",
-        f"--output-dir={tmp_path}",
-        "--eval-episodes=2",
-        "--no-imitation",
-        "--objects",
-        "rope",
-    ]
+    args = _two_tasks_args(ckpt, tmp_path, "--no-imitation", "--objects", "rope")
     assert cli_main(args) == 0
     assert not any(a.startswith("--env.bead_colors") for a in commands[-1])
     assert cli_main([*args, "--bead-colors", "hue"]) == 0
@@ -722,20 +714,7 @@ def test_compare_pairs_the_imitation_errors_kept_beside_each_evaluation(tmp_path
     for name in picks:
         ckpt = _checkpoint_files(tmp_path / name)
         out = tmp_path / "eval" / name
-        assert (
-            cli_main(
-                [
-                    "evaluate",
-                    f"--policy.path={ckpt}",
-                    f"--dataset.root={data}",
-                    f"--output-dir={out}",
-                    "--eval-episodes=2",
-                    "--objects",
-                    "rope",
-                ]
-            )
-            == 0
-        )
+        assert cli_main(_two_tasks_args(ckpt, out, f"--dataset.root={data}", "--objects", "rope")) == 0
     mine = tmp_path / "eval" / "mine"
     summary = json.loads((mine / "summary.json").read_text())
     assert summary["imitation_cache"] == "imitation_test.json"
@@ -757,18 +736,7 @@ def test_compare_pairs_the_imitation_errors_kept_beside_each_evaluation(tmp_path
     assert "mine: no imitation errors paired, mine has no per-frame errors kept" in captured.err
     # evaluated again: the errors already there are kept as they are (no second measurement)
     assert (
-        cli_main(
-            [
-                "evaluate",
-                f"--policy.path={tmp_path / 'mine'}",
-                f"--dataset.root={data}",
-                f"--output-dir={mine}",
-                "--eval-episodes=2",
-                "--objects",
-                "rope",
-            ]
-        )
-        == 0
+        cli_main(_two_tasks_args(tmp_path / "mine", mine, f"--dataset.root={data}", "--objects", "rope")) == 0
     )
     assert not (mine / "imitation_test.frames.json").exists()
     (mine / "imitation_test.frames.json").write_text(json.dumps(fake_frames(mine, data, "local/x", "test")))
@@ -808,17 +776,7 @@ def test_evaluate_never_reads_one_datasets_imitation_error_as_anothers(tmp_path,
     out = tmp_path / "out"
 
     def evaluate(data: Path) -> int:
-        return cli_main(
-            [
-                "evaluate",
-                f"--policy.path={ckpt}",
-                f"--dataset.root={data}",
-                f"--output-dir={out}",
-                "--eval-episodes=2",
-                "--objects",
-                "rope",
-            ]
-        )
+        return cli_main(_two_tasks_args(ckpt, out, f"--dataset.root={data}", "--objects", "rope"))
 
     assert evaluate(first) == 0 and measured == [first]
     record = json.loads((out / "imitation_test.dataset.json").read_text())
@@ -850,14 +808,7 @@ def test_evaluate_reports_the_success_per_goal_shape_of_each_task(tmp_path, monk
 
     monkeypatch.setattr(lerobot_runs, "_run_logged", lambda cmd, *args, **kwargs: _fake_eval_info(cmd))
     ckpt = _checkpoint_files(tmp_path / "ckpt")
-    args = [
-        "evaluate",
-        f"--policy.path={ckpt}",
-        f"--output-dir={tmp_path}",
-        "--eval-episodes=2",
-        "--no-imitation",
-        "--seed=7",
-    ]
+    args = _two_tasks_args(ckpt, tmp_path, "--no-imitation", "--seed=7")
     here = simulation_fingerprint()
     assert cli_main(args) == 0
     printed = capsys.readouterr().out
@@ -1009,15 +960,7 @@ def test_evaluate_goal_shapes_measures_the_imitation_error_on_those_shapes_frame
     # a cache written before errors per shape existed
     old_cache = {"rope": {"e_pick": 0.5, "e_place": 0.5, "n_frames": 8}}
     (tmp_path / "imitation_test.json").write_text(json.dumps(old_cache))
-    args = [
-        "evaluate",
-        f"--policy.path={ckpt}",
-        "--dataset.root=data",
-        f"--output-dir={tmp_path}",
-        "--eval-episodes=2",
-        "--objects",
-        "rope",
-    ]
+    args = _two_tasks_args(ckpt, tmp_path, "--dataset.root=data", "--objects", "rope")
     assert cli_main([*args, "--goal-shapes", "N", "V"]) == 0
     assert len(calls) == 1  # the old cache lacked the shapes' errors
     rope = json.loads((tmp_path / "summary_goal_shapes_V_N.json").read_text())["rope"]

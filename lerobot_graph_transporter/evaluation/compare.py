@@ -9,8 +9,6 @@ import json
 import sys
 from pathlib import Path
 
-RUN_HELP = "evaluate's summary.json or a lerobot-eval folder; commas pool task sets"
-
 
 def load_run(label: str, path: Path) -> dict:
     """Per-object successes of one evaluated checkpoint: an ``evaluate`` summary.json, or a folder
@@ -284,7 +282,8 @@ def add_run_group_arguments(
     read by ``load_group``), and with ``seed`` the first task's seed of files that record none."""
     from lerobot_graph_transporter.evaluation.protocol import EVAL_SEED
 
-    text = RUN_HELP + ("; the first is the reference" if first_is_reference else "")
+    text = "evaluate's summary.json or a lerobot-eval folder; commas pool task sets"
+    text += "; the first is the reference" if first_is_reference else ""
     parser.add_argument("runs", nargs="+", metavar="LABEL=PATH[,PATH...]", help=text)
     if seed:
         parser.add_argument(
