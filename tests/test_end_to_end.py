@@ -373,21 +373,22 @@ def test_evaluate_command_measures_both_objects_and_resumes(trained, tiny_datase
 
 
 def test_evaluate_objects_measures_only_those_and_compare_pairs_the_common_ones(
-    trained, tiny_dataset, tmp_path, capsys
+    tmp_path, monkeypatch, capsys
 ):
     from lerobot_graph_transporter.cli import main as cli_main
 
-    ckpt = trained / "checkpoints" / "last" / "pretrained_model"
+    commands = _faked_eval_commands(monkeypatch)  # the real lerobot-eval of one object: tests above
+    ckpt = _checkpoint_files(tmp_path / "ckpt")
     out = tmp_path / "evaluate"
     out.mkdir()
     # as on a dataset made with `generate --objects rope`: the imitation errors know no ring
     rope_errors = {"rope": {"e_pick": 0.1, "e_place": 0.2, "n_frames": 3}}
     (out / "imitation_test.json").write_text(json.dumps(rope_errors))
-    args = _evaluate_args(ckpt, tiny_dataset, out, "--objects", "ring")
-    assert cli_main(args) == 0
+    assert cli_main(_two_tasks_args(ckpt, out, "--dataset.root=data", "--objects", "ring")) == 0
+    assert [c for c in commands if "--env.task=RopeRing-v0" not in c] == [] and len(commands) == 1
     summary = json.loads((out / "summary.json").read_text())
     assert summary["objects"] == ["ring"] and "rope" not in summary
-    assert summary["ring"]["n_tasks"] == 1 and "e_pick" not in summary["ring"]
+    assert summary["ring"]["n_tasks"] == 2 and "e_pick" not in summary["ring"]
     assert not (out / "eval" / "rope").exists()
     assert "| ring | n/a | n/a |" in capsys.readouterr().out
     # compare pairs the objects every run measured, and says which it left out
@@ -406,11 +407,12 @@ def test_evaluate_objects_measures_only_those_and_compare_pairs_the_common_ones(
     assert cli_main(["compare", f"a={tmp_path / 'rope.json'}", f"b={out / 'summary.json'}"]) == 2
     assert "no object in common" in capsys.readouterr().err
     # the other object measured later in the same folder: the summary holds both, the ring's unchanged
-    assert cli_main(_evaluate_args(ckpt, tiny_dataset, out, "--objects", "rope")) == 0
+    assert cli_main(_two_tasks_args(ckpt, out, "--dataset.root=data", "--objects", "rope")) == 0
+    assert len(commands) == 2 and "--env.task=Rope-v0" in commands[1]
     assert "ring: kept from an earlier run" in capsys.readouterr().out
     merged = json.loads((out / "summary.json").read_text())
     assert merged["objects"] == ["rope", "ring"] and merged["ring"] == summary["ring"]
-    assert merged["rope"]["n_tasks"] == 1 and merged["rope"]["e_pick"] == 0.1
+    assert merged["rope"]["n_tasks"] == 2 and merged["rope"]["e_pick"] == 0.1
 
 
 def test_evaluate_with_other_inference_masks_keeps_its_own_measurements(trained, tiny_dataset, tmp_path):
@@ -436,19 +438,23 @@ def test_evaluate_with_other_inference_masks_keeps_its_own_measurements(trained,
     assert (out / "imitation_test_tta_dihedral.json").exists()
     log = (out / "eval_tta_dihedral" / "rope.log").read_text()
     assert "'test_time_augmentation': 'dihedral'" in log and "'inference_masks': 'as_trained'" in log
-    # so is the chain place, which lerobot-eval gets as one more override
-    assert cli_main([*args[:-1], "--policy.place_source=chain", "--objects", "ring", "--no-imitation"]) == 0
-    summary = json.loads((out / "summary_place_chain.json").read_text())
-    assert summary["place_source"] == "chain" and summary["ring"]["n_tasks"] == 1
-    assert "'place_source': 'chain'" in (out / "eval_place_chain" / "ring.log").read_text()
-    # and the chain pick prior, here with chains linked along the object
-    chain_pick = ["--policy.pick_prior=chain", "--policy.chain_links=on_object", "--objects", "rope"]
-    assert cli_main([*args[:-1], *chain_pick, "--no-imitation"]) == 0
-    summary = json.loads((out / "summary_pick_prior_chain_links_on_object.json").read_text())
-    assert summary["pick_prior"] == "chain" and summary["chain_links"] == "on_object"
-    assert summary["rope"]["n_tasks"] == 1
-    log = (out / "eval_pick_prior_chain_links_on_object" / "rope.log").read_text()
-    assert "'pick_prior': 'chain'" in log and "'chain_links': 'on_object'" in log
+    # so are the chain place and the chain pick prior (chains linked along the object), together:
+    # each reaches lerobot-eval as one more override
+    chain = ["--policy.place_source=chain", "--policy.pick_prior=chain", "--policy.chain_links=on_object"]
+    assert cli_main([*args[:-1], *chain, "--objects", "ring", "--no-imitation"]) == 0
+    summary = json.loads((out / "summary_place_chain_pick_prior_chain_links_on_object.json").read_text())
+    assert (summary["place_source"], summary["pick_prior"], summary["chain_links"]) == (
+        "chain",
+        "chain",
+        "on_object",
+    )
+    assert summary["ring"]["n_tasks"] == 1 and summary["test_time_augmentation"] is None
+    log = (out / "eval_place_chain_pick_prior_chain_links_on_object" / "ring.log").read_text()
+    assert (
+        "'place_source': 'chain'" in log
+        and "'pick_prior': 'chain'" in log
+        and "'chain_links': 'on_object'" in log
+    )
 
 
 def _fake_imitation_means(monkeypatch, checkpoint_module, fake) -> None:

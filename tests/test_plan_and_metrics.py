@@ -1136,3 +1136,35 @@ def test_a_relative_training_root_is_read_from_the_folder_the_training_ran_in(tm
     (moved / "train_config.json").write_text(json.dumps(recorded))
     assert training_data(moved) == (Path("outputs/data"), None)
     assert seen_in_training(moved, measured, "test") == []
+
+
+def test_a_checkpoint_trained_on_a_repo_id_alone_is_checked_against_this_machines_copy(tmp_path, monkeypatch):
+    from lerobot.utils import constants
+
+    from lerobot_graph_transporter.evaluation.imitation import seen_in_training, training_data
+
+    home = tmp_path / "lerobot_home"
+    monkeypatch.setattr(constants, "HF_LEROBOT_HOME", home)
+    monkeypatch.setattr(constants, "HF_LEROBOT_HUB_CACHE", home / "hub")
+    measured = _sidecar(tmp_path / "measured", [(0, "rope", 10, "test", "line")])
+    ckpt = tmp_path / "ckpt"
+    ckpt.mkdir()
+
+    def trained_on(repo_id, revision=None):
+        dataset = {"repo_id": repo_id, "root": None, "episodes": None, "revision": revision}
+        (ckpt / "train_config.json").write_text(json.dumps({"dataset": dataset}))
+        return training_data(ckpt), seen_in_training(ckpt, measured, "test")
+
+    assert trained_on("someone/rope_demos") == (None, [])  # no copy here: nothing known
+    # LeRobot's Hub cache: the snapshot its codebase-version tag points at
+    repo = home / "hub" / "datasets--someone--rope_demos"
+    snapshot = repo / "snapshots" / ("ab" * 20)
+    _sidecar(snapshot, [(0, "rope", 10, "train", "line")])
+    (repo / "refs").mkdir()
+    (repo / "refs" / "v3.0").write_text("ab" * 20)
+    assert trained_on("someone/rope_demos") == ((snapshot, None), [0])
+    assert trained_on("someone/rope_demos", revision="v2.1") == (None, [])  # another revision: not here
+    # a local copy under $HF_LEROBOT_HOME/<repo_id> comes first, as in LeRobot
+    local = _sidecar(home / "someone" / "rope_demos", [(0, "rope", 11, "train", "line")])
+    assert trained_on("someone/rope_demos") == ((local, None), [])
+    assert trained_on("not a repo id!") == (None, [])

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from gym_deformable.fingerprint import simulation_fingerprint
 
+from lerobot_graph_transporter.atomic_files import write_text_atomically
 from lerobot_graph_transporter.demonstrations.generate import SIDECAR, dataset_digest
 from lerobot_graph_transporter.evaluation import lerobot_runs
 from lerobot_graph_transporter.evaluation.imitation import frame_errors, imitation_means
@@ -108,11 +109,13 @@ def imitation_errors(
         )
     errors = imitation_means(per_frame)
     cache.parent.mkdir(parents=True, exist_ok=True)
-    frames_record(cache).write_text(json.dumps(per_frame))
-    cache.write_text(json.dumps(errors, indent=2))
+    # The cache last: once it is there, so are the files beside it. Each whole (two settings that
+    # differ in goal shapes alone share this cache and may write it at once, with the same figures).
+    write_text_atomically(frames_record(cache), json.dumps(per_frame))
     if digest is not None:
         record = {"root": str(dataset_root), "repo_id": repo_id, "digest": digest}
-        dataset_record(cache).write_text(json.dumps(record, indent=2))
+        write_text_atomically(dataset_record(cache), json.dumps(record, indent=2))
+    write_text_atomically(cache, json.dumps(errors, indent=2))
     return errors
 
 

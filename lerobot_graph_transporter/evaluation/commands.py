@@ -10,6 +10,7 @@ from contextlib import ExitStack
 from dataclasses import asdict
 from pathlib import Path
 
+from lerobot_graph_transporter.atomic_files import write_text_atomically
 from lerobot_graph_transporter.evaluation.results import NOTES_FILE, cell
 from lerobot_graph_transporter.folder_lock import hold_folder
 from lerobot_graph_transporter.inference_overrides import InferenceOverrides, add_inference_arguments
@@ -177,7 +178,8 @@ def _evaluate(args: argparse.Namespace, held: ExitStack) -> int:
                 f"{cell(part['success_rate'], pct=True)} | {100 * lo:.0f}-{100 * hi:.0f} % |"
             )
     print("\n".join(lines))
-    summary.write_text(
+    write_text_atomically(  # compare may read it while it is written
+        summary,
         json.dumps(
             {
                 "policy_path": str(args.policy_path),
@@ -194,7 +196,7 @@ def _evaluate(args: argparse.Namespace, held: ExitStack) -> int:
                 **measured,
             },
             indent=2,
-        )
+        ),
     )
     print(f"written to {summary}")
     return 0

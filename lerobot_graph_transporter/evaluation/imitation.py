@@ -45,7 +45,9 @@ def training_data(policy_path: str | Path) -> tuple[Path, list[int] | None] | No
     """The ``--dataset.root`` and ``--dataset.episodes`` (None: every episode) a checkpoint was
     trained on, from lerobot-train's ``train_config.json`` beside it; None where that is not
     recorded (a Hub repo id). A download names the trainer's own paths, which the caller then
-    finds missing here; a relative root is read from the folder the training ran in."""
+    finds missing here; a relative root is read from the folder the training ran in. Trained on a
+    ``--dataset.repo_id`` alone, the root is this machine's copy of it, where LeRobot keeps one
+    (``_copy_of``); None where there is none."""
     config = Path(policy_path) / "train_config.json"
     if not config.is_file():
         return None
@@ -53,12 +55,41 @@ def training_data(policy_path: str | Path) -> tuple[Path, list[int] | None] | No
         recorded = json.loads(config.read_text())
         dataset = recorded.get("dataset") or {}
         root, episodes = dataset.get("root"), dataset.get("episodes")
+        repo_id, revision = dataset.get("repo_id"), dataset.get("revision")
     except (json.JSONDecodeError, AttributeError):
         return None
-    if not root:
+    if root:
+        root = _as_trained(Path(root), Path(policy_path), recorded.get("output_dir"))
+    elif not isinstance(repo_id, str) or (root := _copy_of(repo_id, revision)) is None:
         return None
-    root = _as_trained(Path(root), Path(policy_path), recorded.get("output_dir"))
     return root, None if episodes is None else [int(e) for e in episodes]
+
+
+def _copy_of(repo_id: str, revision: str | None) -> Path | None:
+    """Where LeRobot reads a dataset named by repo id alone (no ``root``), as it looks: a local
+    one under ``$HF_LEROBOT_HOME/<repo_id>``, else the revision's snapshot (LeRobot's codebase
+    version by default, the tag ``push_to_hub`` sets) in its Hub cache. Only a copy holding our
+    sidecar counts: the tasks of a dataset without one cannot be told."""
+    from huggingface_hub import try_to_load_from_cache
+    from lerobot.datasets.dataset_metadata import CODEBASE_VERSION
+    from lerobot.utils import constants
+
+    local = constants.HF_LEROBOT_HOME / repo_id
+    if (local / SIDECAR).is_file():
+        return local
+    try:
+        cached = try_to_load_from_cache(
+            repo_id,
+            SIDECAR,
+            cache_dir=constants.HF_LEROBOT_HUB_CACHE,
+            revision=revision or CODEBASE_VERSION,
+            repo_type="dataset",
+        )
+    except ValueError:  # not a repo id the Hub would take
+        return None
+    if not isinstance(cached, str):  # not cached (None) or cached as missing on the Hub
+        return None
+    return Path(cached).parents[len(Path(SIDECAR).parts) - 1]
 
 
 def _as_trained(root: Path, policy_path: Path, output_dir: str | None) -> Path:

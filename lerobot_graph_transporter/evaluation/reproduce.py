@@ -16,7 +16,6 @@ Steps (each skipped when its output exists, so an interrupted run resumes):
 from __future__ import annotations
 
 import json
-import os
 import platform
 import subprocess
 import sys
@@ -27,6 +26,7 @@ from contextlib import contextmanager
 from dataclasses import asdict, replace
 from pathlib import Path
 
+from lerobot_graph_transporter.atomic_files import write_text_atomically
 from lerobot_graph_transporter.demonstrations.generate import SIDECAR, episodes_of, generate
 from lerobot_graph_transporter.demonstrations.plan import GenerationPlan
 from lerobot_graph_transporter.evaluation import figures, lerobot_runs
@@ -257,9 +257,7 @@ class StageTimes:
 
     def _write(self) -> None:
         # Whole or not at all: a kill mid-write must not leave a file the resumed run cannot read.
-        partial = self.path.with_name(self.path.name + ".partial")
-        partial.write_text(json.dumps(self.seconds, indent=2))
-        os.replace(partial, self.path)
+        write_text_atomically(self.path, json.dumps(self.seconds, indent=2))
 
     def summary(self) -> str:
         total = sum(self.seconds.values())
