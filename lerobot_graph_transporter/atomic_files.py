@@ -3,25 +3,27 @@
 A reader (``compare``, a resumed run, a second ``evaluate`` setting that shares an imitation cache)
 must never find half a file: ``Path.write_text`` truncates first and writes after, so a read in
 between, or a kill mid-write, leaves a file that is not JSON. The text goes to a temporary file of
-this process in the same folder, then ``os.replace`` puts it in place in one step (a rename within
-one file system), so readers see the old file or the new one. Two writers of the same figures
-(two settings measuring one cache at once) leave one of their two whole files."""
+this process and thread in the same folder, then ``os.replace`` puts it in place in one step (a
+rename within one file system), so readers see the old file or the new one. Two writers of the
+same figures (two settings measuring one cache at once) leave one of their two whole files."""
 
 from __future__ import annotations
 
 import os
-import tempfile
+import threading
 from pathlib import Path
 
 
 def write_text_atomically(path: str | Path, text: str) -> None:
-    """``path.write_text(text)``, seen by readers as one step; nothing left behind on failure."""
+    """``path.write_text(text)``, seen by readers as one step; nothing left behind on failure.
+    The file gets the permissions ``write_text`` would give it (the umask's, unlike ``mkstemp``'s
+    owner-only ones): results and caches are read by others too."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".partial")
+    partial = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.partial")
     try:
-        with os.fdopen(fd, "w") as f:
+        with open(partial, "w") as f:
             f.write(text)
-        os.replace(tmp, path)
+        os.replace(partial, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        partial.unlink(missing_ok=True)
         raise

@@ -20,6 +20,13 @@ def test_a_failed_write_leaves_the_earlier_file_and_no_partial_one(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["imitation_test.json"]
 
 
+def test_the_file_gets_the_permissions_a_plain_write_gives(tmp_path):
+    plain, whole = tmp_path / "plain.json", tmp_path / "whole.json"
+    plain.write_text("{}")
+    write_text_atomically(whole, "{}")
+    assert whole.stat().st_mode == plain.stat().st_mode
+
+
 def _read_while_written(path, write, rounds=60):
     """What a reader finds while two writers rewrite ``path`` with large JSON over and over."""
     texts = [json.dumps({"frames": [[i, i / 7]] * 40_000}) for i in (1, 2)]

@@ -132,13 +132,11 @@ def test_bad_dagger_settings_are_refused(tmp_path, checkpoint, capsys):
     assert "need --policy.path" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize(
-    "settings",
-    [{"test_time_augmentation": "dihedral"}, {"place_source": "chain", "pick_prior": "chain"}],
-    ids=["tta", "chain"],
-)
-def test_rollouts_can_act_with_inference_settings(checkpoint, tmp_path, settings):
-    """The flags reach the acting policy: the recorded states are those such an actor visits."""
+def test_rollouts_can_act_with_inference_settings(checkpoint, tmp_path):
+    """The flags reach the acting policy: the recorded states are those such an actor visits.
+    Three settings at once (one rollout, which is most of this test's time); each is a field of
+    the plan and of the actor's config, checked one by one."""
+    settings = {"test_time_augmentation": "dihedral", "place_source": "chain", "pick_prior": "chain"}
     from gym_deformable.env import DeformableEnv
 
     root = tmp_path / "rollouts"

@@ -35,7 +35,7 @@ def _cmd_imitation(args: argparse.Namespace) -> int:
         for shape, part in [("all", e), *e["by_shape"].items()]:
             print(f"| {obj} | {shape} | {part['e_pick']:.3f} | {part['e_place']:.3f} | {part['n_frames']} |")
     if args.output:
-        Path(args.output).write_text(json.dumps(errors, indent=2))
+        write_text_atomically(args.output, json.dumps(errors, indent=2))
     return 0
 
 
@@ -268,7 +268,7 @@ def _rewrite_notes(results_dir: Path) -> int:
     notes = read_notes(results_dir)
     if notes is None:
         raise SystemExit(f"{notes_path} does not exist: write the notes there first")
-    md_path.write_text(replace_notes(md_path.read_text(), notes))
+    write_text_atomically(md_path, replace_notes(md_path.read_text(), notes))
     print(f"{md_path}: Notes section replaced by {notes_path}")
     return 0
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from lerobot_graph_transporter.atomic_files import write_text_atomically
 from lerobot_graph_transporter.evaluation.lerobot_runs import policy_flags
 from lerobot_graph_transporter.evaluation.metrics import paired_errors, paired_success, wilson_interval
 
@@ -371,6 +372,6 @@ def write_results(ours: dict, context: dict, results_dir: Path) -> tuple[Path, P
     results_dir.mkdir(parents=True, exist_ok=True)
     json_path = results_dir / "results.json"
     md_path = results_dir / "results.md"
-    json_path.write_text(json.dumps(results_json(ours), indent=2) + "\n")
-    md_path.write_text(results_markdown(ours, context))
+    write_text_atomically(json_path, json.dumps(results_json(ours), indent=2) + "\n")
+    write_text_atomically(md_path, results_markdown(ours, context))
     return json_path, md_path
