@@ -136,8 +136,9 @@ def test_rollouts_can_act_with_inference_settings(checkpoint, tmp_path):
     """The flags reach the acting policy: the recorded states are those such an actor visits.
     Three settings at once (one rollout, which is most of this test's time); each is a field of
     the plan and of the actor's config, checked one by one."""
-    settings = {"test_time_augmentation": "dihedral", "place_source": "chain", "pick_prior": "chain"}
     from gym_deformable.env import DeformableEnv
+
+    settings = {"test_time_augmentation": "dihedral", "place_source": "chain", "pick_prior": "chain"}
 
     root = tmp_path / "rollouts"
     argv = ["generate", "--root", str(root), "--repo-id", TINY_REPO_ID, "--tasks-per-object", "1"]
