@@ -3,10 +3,13 @@ part, so the dataset, policy and end-to-end tests share it)."""
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
+import shutil
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -15,6 +18,37 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("WANDB_MODE", "disabled")
 
 TINY_REPO_ID = "test/tiny_graph_transporter"
+
+
+def pytest_configure(config) -> None:
+    """Under pytest-xdist (the README's test command runs one worker per core, up to 4) each worker
+    gets its share of the cores: torch's default of every core per worker would oversubscribe
+    them, and a tiny net's step then takes several times as long."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if workers > 1:
+        import torch
+
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
+
+
+def built_once(tmp_path_factory, name: str, build: Callable[[Path], None]) -> Path:
+    """A session fixture's folder, built by one pytest-xdist worker for all of them (each would
+    otherwise generate and train its own): the first to come builds it under a lock in the folder
+    the workers share, the others wait and reuse it. Without xdist, a folder of this session."""
+    if os.environ.get("PYTEST_XDIST_WORKER") is None:
+        folder = tmp_path_factory.mktemp(name)
+        build(folder)
+        return folder
+    shared = tmp_path_factory.getbasetemp().parent
+    folder, done = shared / name, shared / f"{name}.done"
+    with open(shared / f"{name}.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if not done.exists():
+            shutil.rmtree(folder, ignore_errors=True)  # what a worker that failed half-way left
+            folder.mkdir()
+            build(folder)
+            done.touch()
+    return folder
 
 
 @pytest.fixture
@@ -40,9 +74,10 @@ def tiny_dataset(tmp_path_factory, tiny_plan) -> Path:
     """3 tasks per object (1 train, 1 val, 1 test each), generated with 2 worker processes."""
     from lerobot_graph_transporter.demonstrations.generate import generate
 
-    root = tmp_path_factory.mktemp("data") / "tiny"
-    generate(root, TINY_REPO_ID, tiny_plan, workers=2, progress=False)
-    return root
+    def build(folder: Path) -> None:
+        generate(folder / "tiny", TINY_REPO_ID, tiny_plan, workers=2, progress=False)
+
+    return built_once(tmp_path_factory, "data", build) / "tiny"
 
 
 BIN = Path(sys.executable).parent
@@ -79,25 +114,27 @@ def trained(tiny_dataset, tmp_path_factory) -> Path:
     """A 3-step lerobot-train run on the tiny dataset's train split (tiny network widths)."""
     from lerobot_graph_transporter.demonstrations.generate import episodes_of
 
-    out = tmp_path_factory.mktemp("train") / "run"
-    # The ready config of configs/, with the data and sizes of this test on top.
-    cmd = [
-        str(BIN / "lerobot-train"),
-        f"--config_path={CONFIGS / 'graph_transporter.json'}",
-        *SMALL,
-        f"--dataset.repo_id={TINY_REPO_ID}",
-        f"--dataset.root={tiny_dataset}",
-        f"--dataset.episodes={json.dumps(episodes_of(tiny_dataset, 'train'))}",
-        f"--output_dir={out}",
-        "--steps=3",
-        "--batch_size=2",
-        "--num_workers=0",
-        "--log_freq=1",
-        "--save_freq=3",
-        "--seed=1",
-        "--wandb.enable=false",
-    ]
-    run = subprocess.run(cmd, capture_output=True, text=True, env=subprocess_env(), timeout=600)
-    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
-    (out.parent / "train.log").write_text(run.stdout + run.stderr)
-    return out
+    def build(folder: Path) -> None:
+        out = folder / "run"
+        # The ready config of configs/, with the data and sizes of this test on top.
+        cmd = [
+            str(BIN / "lerobot-train"),
+            f"--config_path={CONFIGS / 'graph_transporter.json'}",
+            *SMALL,
+            f"--dataset.repo_id={TINY_REPO_ID}",
+            f"--dataset.root={tiny_dataset}",
+            f"--dataset.episodes={json.dumps(episodes_of(tiny_dataset, 'train'))}",
+            f"--output_dir={out}",
+            "--steps=3",
+            "--batch_size=2",
+            "--num_workers=0",
+            "--log_freq=1",
+            "--save_freq=3",
+            "--seed=1",
+            "--wandb.enable=false",
+        ]
+        run = subprocess.run(cmd, capture_output=True, text=True, env=subprocess_env(), timeout=600)
+        assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+        (out.parent / "train.log").write_text(run.stdout + run.stderr)
+
+    return built_once(tmp_path_factory, "train", build) / "run"

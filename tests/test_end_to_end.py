@@ -420,19 +420,18 @@ def test_evaluate_with_other_inference_masks_keeps_its_own_measurements(trained,
 
     ckpt = trained / "checkpoints" / "last" / "pretrained_model"
     out = tmp_path / "evaluate"
-    args = _evaluate_args(ckpt, tiny_dataset, out, "--policy.inference_masks=pick_only")
-    assert cli_main(args) == 0
+    # One object per setting: each setting's path to lerobot-eval is the same for both (the
+    # per-object runs are test_evaluate_command_measures_both_objects_and_resumes's).
+    args = _evaluate_args(ckpt, tiny_dataset, out)
+    assert cli_main([*args, "--policy.inference_masks=pick_only", "--objects", "rope"]) == 0
     summary = json.loads((out / "summary_masks_pick_only.json").read_text())
-    assert summary["inference_masks"] == "pick_only"
+    assert summary["inference_masks"] == "pick_only" and summary["rope"]["n_tasks"] == 1
     assert (out / "imitation_test_masks_pick_only.json").exists()
     assert not (out / "summary.json").exists() and not (out / "eval").exists()  # no mix with as-trained
-    for obj in ("rope", "ring"):
-        assert summary[obj]["n_tasks"] == 1
-        # lerobot-eval itself ran the policy with the override on top of the checkpoint's config
-        assert "'inference_masks': 'pick_only'" in (out / "eval_masks_pick_only" / f"{obj}.log").read_text()
+    # lerobot-eval itself ran the policy with the override on top of the checkpoint's config
+    assert "'inference_masks': 'pick_only'" in (out / "eval_masks_pick_only" / "rope.log").read_text()
     # test-time augmentation is another measurement again, and reaches lerobot-eval the same way
-    # (one object from here on: each setting's path to lerobot-eval is the same for both)
-    assert cli_main([*args[:-1], "--policy.test_time_augmentation=dihedral", "--objects", "rope"]) == 0
+    assert cli_main([*args, "--policy.test_time_augmentation=dihedral", "--objects", "rope"]) == 0
     summary = json.loads((out / "summary_tta_dihedral.json").read_text())
     assert summary["test_time_augmentation"] == "dihedral" and summary["inference_masks"] is None
     assert (out / "imitation_test_tta_dihedral.json").exists()
@@ -441,7 +440,7 @@ def test_evaluate_with_other_inference_masks_keeps_its_own_measurements(trained,
     # so are the chain place and the chain pick prior (chains linked along the object), together:
     # each reaches lerobot-eval as one more override
     chain = ["--policy.place_source=chain", "--policy.pick_prior=chain", "--policy.chain_links=on_object"]
-    assert cli_main([*args[:-1], *chain, "--objects", "ring", "--no-imitation"]) == 0
+    assert cli_main([*args, *chain, "--objects", "ring", "--no-imitation"]) == 0
     summary = json.loads((out / "summary_place_chain_pick_prior_chain_links_on_object.json").read_text())
     assert (summary["place_source"], summary["pick_prior"], summary["chain_links"]) == (
         "chain",

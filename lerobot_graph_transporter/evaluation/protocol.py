@@ -28,7 +28,7 @@ class Preset:
 
 PRESETS = {
     # The README's main command: a few dozen tasks and a short training, <= 15 min on 2 cores.
-    "demo": Preset(tasks_per_object=16, steps=150, batch_size=4, eval_episodes=4, detector_steps=300),
+    "demo": Preset(tasks_per_object=16, steps=100, batch_size=4, eval_episodes=4, detector_steps=200),
     # The paper's experiment: 1000 tasks, 100 held-out tasks per object.
     "paper": Preset(tasks_per_object=500, steps=6000, batch_size=8, eval_episodes=100),
 }
