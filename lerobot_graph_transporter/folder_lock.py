@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import fcntl
 import os
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -52,3 +53,25 @@ def hold_folder(folder: Path, command: str, lock_file: str = LOCK_FILE) -> Itera
         yield
     finally:
         handle.close()  # releases the lock
+
+
+@contextmanager
+def one_at_a_time(lock_path: Path, what: str) -> Iterator[None]:
+    """Hold ``lock_path`` for this block, waiting (and saying so) while another run holds it: for
+    work two runs may need at once that the first can do for both, such as the imitation cache two
+    ``evaluate`` settings differing in goal shapes alone share (the second then reads it). The same
+    ``flock`` as ``hold_folder``, so a killed holder never leaves the waiter stuck."""
+    lock_path = Path(lock_path)
+    lock_path.parent.mkdir(parents=True, exist_ok=True)
+    handle = open(lock_path, "a+")
+    try:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            print(f"waiting for another run making {what}", file=sys.stderr, flush=True)
+            fcntl.flock(handle, fcntl.LOCK_EX)
+        except OSError:
+            pass  # no flock here: unlocked, as hold_folder
+        yield
+    finally:
+        handle.close()

@@ -87,3 +87,50 @@ def test_evaluate_refuses_a_measurement_another_run_is_making(tmp_path, trained,
     err = capsys.readouterr().err
     assert f"{out} is in use by graph-transporter evaluate of summary.json" in err
     assert sorted(p.name for p in out.iterdir()) == [lock]  # nothing started
+
+
+def test_two_measurements_of_one_imitation_cache_make_it_once(tmp_path, monkeypatch):
+    """Two ``evaluate`` settings that differ in goal shapes alone share one imitation cache: the
+    second to come waits (saying so) for the first's measurement and reads it, rather than making
+    the same measurement beside it."""
+    import threading
+
+    from lerobot_graph_transporter.evaluation import checkpoint
+
+    measured, second_waits = [], threading.Event()
+
+    def fake_frame_errors(*args, **kwargs):
+        measured.append(threading.current_thread().name)
+        assert second_waits.wait(timeout=120), "the second measurement never waited"
+        return {"rope": {"e_pick": 0.25, "e_place": 0.5}}
+
+    class Stderr:  # the waiting message is what tells this test the second one is blocked
+        def write(self, text: str) -> int:
+            if "waiting for another run making the imitation cache" in text:
+                second_waits.set()
+            return len(text)
+
+        def flush(self) -> None:
+            pass
+
+    monkeypatch.setattr(checkpoint, "frame_errors", fake_frame_errors)
+    monkeypatch.setattr(checkpoint, "imitation_means", lambda per_frame: per_frame)
+    monkeypatch.setattr(sys, "stderr", Stderr())
+    cache, results = tmp_path / "evaluate" / "imitation_test.json", {}
+
+    def measure(name: str) -> None:
+        results[name] = checkpoint.imitation_errors(
+            tmp_path / "ckpt", tmp_path / "data", "test/data", cache, progress=False
+        )
+
+    first = threading.Thread(target=measure, args=("first",), name="first")
+    first.start()
+    while not measured:  # the first holds the cache's lock, measuring
+        first.join(timeout=0.01)
+    second = threading.Thread(target=measure, args=("second",), name="second")
+    second.start()
+    for thread in (first, second):
+        thread.join(timeout=120)
+    assert measured == ["first"]
+    assert results["first"] == results["second"] == {"rope": {"e_pick": 0.25, "e_place": 0.5}}
+    assert second_waits.is_set()

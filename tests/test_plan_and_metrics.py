@@ -738,7 +738,7 @@ def test_reproduce_trains_every_model_with_the_train_options_and_keeps_them_with
         "--policy.se2_augmentation=true",
         "--policy.detector_path=d",
     ]
-    assert args["save_freq"] == 150 // 4  # a quarter of the run, at most CHECKPOINT_EVERY steps
+    assert args["save_freq"] == preset.steps // 4  # a quarter of the run, at most CHECKPOINT_EVERY steps
     assert (
         "Trained beyond the paper, every model alike: `se2_augmentation=true`"
         in (results / "results.md").read_text()
@@ -750,7 +750,7 @@ def test_reproduce_trains_every_model_with_the_train_options_and_keeps_them_with
             reproduce_module.reproduce(out, preset, "demo", results, progress=False, train_options=other)
     # a folder from before the file was kept: trained checkpoints there had no options
     legacy = tmp_path / "legacy"
-    monkeypatch.setattr(reproduce_module.lerobot_runs, "trained_steps", lambda run: 150)
+    monkeypatch.setattr(reproduce_module.lerobot_runs, "trained_steps", lambda run: preset.steps)
     with pytest.raises(ValueError, match="trained with training options none"):
         reproduce_module.reproduce(legacy, preset, "demo", results, progress=False, train_options=options)
     reproduce_module.reproduce(legacy, replace(preset, steps=8000), "demo", results, progress=False)

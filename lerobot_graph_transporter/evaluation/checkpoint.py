@@ -21,6 +21,7 @@ from lerobot_graph_transporter.demonstrations.generate import SIDECAR, dataset_d
 from lerobot_graph_transporter.evaluation import lerobot_runs
 from lerobot_graph_transporter.evaluation.imitation import frame_errors, imitation_means
 from lerobot_graph_transporter.evaluation.protocol import ENV_TASKS, EVAL_SEED
+from lerobot_graph_transporter.folder_lock import one_at_a_time
 from lerobot_graph_transporter.inference_overrides import InferenceOverrides
 
 FINGERPRINT_FILE = "simulation_fingerprint.txt"
@@ -88,7 +89,37 @@ def imitation_errors(
     recorded beside the cache (``dataset_record``); given another one, the cache is not reused as
     its measurement: that is an error (caches from before the record are taken as they are).
     Every frame's errors go beside it too (``frames_record``), for pairing two checkpoints frame
-    by frame; ``frames`` measures again a cache written before they were kept."""
+    by frame; ``frames`` measures again a cache written before they were kept. Two settings that
+    differ in goal shapes alone share one cache: one measures, the other waits and reads it."""
+    with one_at_a_time(cache.with_name(f".{cache.name}.lock"), f"the imitation cache {cache}"):
+        return _measured_or_cached(
+            checkpoint,
+            dataset_root,
+            repo_id,
+            cache,
+            split,
+            device,
+            progress,
+            overrides,
+            threads,
+            per_shape,
+            frames,
+        )
+
+
+def _measured_or_cached(
+    checkpoint: Path,
+    dataset_root: Path,
+    repo_id: str,
+    cache: Path,
+    split: str,
+    device: str,
+    progress: bool,
+    overrides: InferenceOverrides | None,
+    threads: int | None,
+    per_shape: bool,
+    frames: bool,
+) -> dict[str, dict]:
     digest = _dataset_digest(dataset_root)
     if cache.exists():
         theirs = recorded_dataset(cache) if digest is not None else None
@@ -108,9 +139,7 @@ def imitation_errors(
             checkpoint, dataset_root, repo_id, split, device=device, progress=progress, overrides=overrides
         )
     errors = imitation_means(per_frame)
-    cache.parent.mkdir(parents=True, exist_ok=True)
-    # The cache last: once it is there, so are the files beside it. Each whole (two settings that
-    # differ in goal shapes alone share this cache and may write it at once, with the same figures).
+    # The cache last: once it is there, so are the files beside it (each written whole).
     write_text_atomically(frames_record(cache), json.dumps(per_frame))
     if digest is not None:
         record = {"root": str(dataset_root), "repo_id": repo_id, "digest": digest}
