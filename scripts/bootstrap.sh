@@ -55,8 +55,8 @@ export HF_HUB_OFFLINE="${HF_HUB_OFFLINE:-1}"
 job="${1:-demo}"; shift || true
 case "$job" in
   demo) exec graph-transporter demo "$@" ;;
-  # One pytest-xdist worker per core, at most 4 (the suite takes about two thirds of the time on
-  # 2 cores); a later -n given here wins, e.g. -n 0 for one process.
+  # One pytest-xdist worker per logical core, at most 4 (the suite then takes about two thirds
+  # of its one-process time on 2 cores); a later -n given here wins, e.g. -n 0 for one process.
   test) exec python -m pytest -q -n logical --maxprocesses=4 "$@" ;;
   shell) exec "${SHELL:-bash}" ;;
   *) echo "usage: bash scripts/bootstrap.sh {demo|test|shell} [args...]" >&2; exit 2 ;;

@@ -21,9 +21,9 @@ TINY_REPO_ID = "test/tiny_graph_transporter"
 
 
 def pytest_configure(config) -> None:
-    """Under pytest-xdist (the README's test command runs one worker per core, up to 4) each worker
-    gets its share of the cores: torch's default of every core per worker would oversubscribe
-    them, and a tiny net's step then takes several times as long."""
+    """Under pytest-xdist (the README's test command runs one worker per logical core, up to 4)
+    each worker gets its share of the cores: torch's default of every core per worker would
+    oversubscribe them, and a tiny net's step then takes several times as long."""
     workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
     if workers > 1:
         import torch
