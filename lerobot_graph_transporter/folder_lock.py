@@ -26,26 +26,36 @@ class FolderInUse(ValueError):
 
 
 @contextmanager
-def hold_folder(folder: Path, command: str, lock_file: str = LOCK_FILE) -> Iterator[None]:
+def hold_folder(
+    folder: Path, command: str, lock_file: str = LOCK_FILE, wait_for: str | None = None
+) -> Iterator[None]:
     """Hold ``folder`` (created if missing) for this process while the block runs; another
     ``lock_file`` holds one measurement of a folder that keeps several (``evaluate``'s settings).
-    A file system without ``flock`` support is used unlocked, as before this lock existed."""
+    Given ``wait_for`` (what the holder makes), a held lock is waited for, saying so, instead of
+    refused: for work two runs may need at once that the first does for both, such as the
+    imitation cache two ``evaluate`` settings differing in goal shapes alone share (the second
+    then reads it). A file system without ``flock`` support is used unlocked, as before this lock
+    existed."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     handle = open(folder / lock_file, "a+")  # held open for the whole block
+    locked = True
     try:
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             handle.seek(0)
             holder = handle.read().strip() or "another process"
-            raise FolderInUse(
-                f"{folder} is in use by {holder}: wait for it to end (it resumes from the same "
-                "folder, so nothing is gained by a second run) or stop it, or give another folder"
-            ) from None
+            if wait_for is None:
+                raise FolderInUse(
+                    f"{folder} is in use by {holder}: wait for it to end (it resumes from the same "
+                    "folder, so nothing is gained by a second run) or stop it, or give another folder"
+                ) from None
+            print(f"waiting for another run making {wait_for} ({holder})", file=sys.stderr, flush=True)
+            fcntl.flock(handle, fcntl.LOCK_EX)
         except OSError:
-            pass  # no flock here (some network file systems): unlocked
-        else:
+            locked = False  # no flock here (some network file systems): unlocked
+        if locked:
             handle.seek(0)
             handle.truncate()
             handle.write(f"graph-transporter {command} (pid {os.getpid()})\n")
@@ -53,25 +63,3 @@ def hold_folder(folder: Path, command: str, lock_file: str = LOCK_FILE) -> Itera
         yield
     finally:
         handle.close()  # releases the lock
-
-
-@contextmanager
-def one_at_a_time(lock_path: Path, what: str) -> Iterator[None]:
-    """Hold ``lock_path`` for this block, waiting (and saying so) while another run holds it: for
-    work two runs may need at once that the first can do for both, such as the imitation cache two
-    ``evaluate`` settings differing in goal shapes alone share (the second then reads it). The same
-    ``flock`` as ``hold_folder``, so a killed holder never leaves the waiter stuck."""
-    lock_path = Path(lock_path)
-    lock_path.parent.mkdir(parents=True, exist_ok=True)
-    handle = open(lock_path, "a+")
-    try:
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            print(f"waiting for another run making {what}", file=sys.stderr, flush=True)
-            fcntl.flock(handle, fcntl.LOCK_EX)
-        except OSError:
-            pass  # no flock here: unlocked, as hold_folder
-        yield
-    finally:
-        handle.close()

@@ -21,7 +21,7 @@ from lerobot_graph_transporter.demonstrations.generate import SIDECAR, dataset_d
 from lerobot_graph_transporter.evaluation import lerobot_runs
 from lerobot_graph_transporter.evaluation.imitation import frame_errors, imitation_means
 from lerobot_graph_transporter.evaluation.protocol import ENV_TASKS, EVAL_SEED
-from lerobot_graph_transporter.folder_lock import one_at_a_time
+from lerobot_graph_transporter.folder_lock import hold_folder
 from lerobot_graph_transporter.inference_overrides import InferenceOverrides
 
 FINGERPRINT_FILE = "simulation_fingerprint.txt"
@@ -91,61 +91,41 @@ def imitation_errors(
     Every frame's errors go beside it too (``frames_record``), for pairing two checkpoints frame
     by frame; ``frames`` measures again a cache written before they were kept. Two settings that
     differ in goal shapes alone share one cache: one measures, the other waits and reads it."""
-    with one_at_a_time(cache.with_name(f".{cache.name}.lock"), f"the imitation cache {cache}"):
-        return _measured_or_cached(
-            checkpoint,
-            dataset_root,
-            repo_id,
-            cache,
-            split,
-            device,
-            progress,
-            overrides,
-            threads,
-            per_shape,
-            frames,
-        )
-
-
-def _measured_or_cached(
-    checkpoint: Path,
-    dataset_root: Path,
-    repo_id: str,
-    cache: Path,
-    split: str,
-    device: str,
-    progress: bool,
-    overrides: InferenceOverrides | None,
-    threads: int | None,
-    per_shape: bool,
-    frames: bool,
-) -> dict[str, dict]:
-    digest = _dataset_digest(dataset_root)
-    if cache.exists():
-        theirs = recorded_dataset(cache) if digest is not None else None
-        if theirs is not None and theirs["digest"] != digest:
-            raise ValueError(
-                f"{cache} holds the imitation error measured on another dataset ({theirs['root']}, "
-                f"{theirs['repo_id']}) than {dataset_root}: evaluate into another --output-dir, or remove it"
+    lock = f".{cache.name}.lock"
+    with hold_folder(cache.parent, "imitation", lock, wait_for=f"the imitation cache {cache}"):
+        digest = _dataset_digest(dataset_root)
+        if cache.exists():
+            theirs = recorded_dataset(cache) if digest is not None else None
+            if theirs is not None and theirs["digest"] != digest:
+                raise ValueError(
+                    f"{cache} holds the imitation error measured on another dataset ({theirs['root']}, "
+                    f"{theirs['repo_id']}) than {dataset_root}: evaluate into another --output-dir, "
+                    "or remove it"
+                )
+            cached = json.loads(cache.read_text())
+            shapes_kept = not per_shape or all("by_shape" in e for e in cached.values())
+            frames_kept = not frames or frames_record(cache).is_file()
+            if dataset_root is None or (shapes_kept and frames_kept):
+                return cached
+        print(f"imitation error of {checkpoint} on the {split} split", flush=True)
+        with _torch_threads(threads):
+            per_frame = frame_errors(
+                checkpoint,
+                dataset_root,
+                repo_id,
+                split,
+                device=device,
+                progress=progress,
+                overrides=overrides,
             )
-        cached = json.loads(cache.read_text())
-        shapes_kept = not per_shape or all("by_shape" in e for e in cached.values())
-        frames_kept = not frames or frames_record(cache).is_file()
-        if dataset_root is None or (shapes_kept and frames_kept):
-            return cached
-    print(f"imitation error of {checkpoint} on the {split} split", flush=True)
-    with _torch_threads(threads):
-        per_frame = frame_errors(
-            checkpoint, dataset_root, repo_id, split, device=device, progress=progress, overrides=overrides
-        )
-    errors = imitation_means(per_frame)
-    # The cache last: once it is there, so are the files beside it (each written whole).
-    write_text_atomically(frames_record(cache), json.dumps(per_frame))
-    if digest is not None:
-        record = {"root": str(dataset_root), "repo_id": repo_id, "digest": digest}
-        write_text_atomically(dataset_record(cache), json.dumps(record, indent=2))
-    write_text_atomically(cache, json.dumps(errors, indent=2))
-    return errors
+        errors = imitation_means(per_frame)
+        # The cache last: once it is there, so are the files beside it (each written whole).
+        write_text_atomically(frames_record(cache), json.dumps(per_frame))
+        if digest is not None:
+            record = {"root": str(dataset_root), "repo_id": repo_id, "digest": digest}
+            write_text_atomically(dataset_record(cache), json.dumps(record, indent=2))
+        write_text_atomically(cache, json.dumps(errors, indent=2))
+        return errors
 
 
 def dataset_record(cache: Path) -> Path:
