@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
+import draccus
+from huggingface_hub.constants import CONFIG_NAME
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.configs.types import FeatureType
 from lerobot.optim import AdamConfig
@@ -386,3 +391,19 @@ class GraphTransporterConfig(PreTrainedConfig):
     @property
     def reward_delta_indices(self) -> None:
         return None
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path: str | Path, **kwargs: Any) -> PreTrainedConfig:
+        """As LeRobot's, without its litter: LeRobot 0.6.1 (``configs/policies.py``) writes the
+        fields to a ``NamedTemporaryFile(delete=False)`` to parse them, so every load left a
+        ``tmp*.json`` in the temp folder (a thousand a day of tests here). A local checkpoint of
+        this policy is decoded from memory instead, into the same config (tested equal); Hub ids,
+        other policies' checkpoints and CLI overrides go through LeRobot's loader."""
+        config_file = Path(str(pretrained_name_or_path)).expanduser() / CONFIG_NAME
+        if kwargs.get("cli_overrides") or not config_file.is_file():
+            return super().from_pretrained(pretrained_name_or_path, **kwargs)
+        fields = json.loads(config_file.read_text())
+        if fields.get("type") != PreTrainedConfig.get_choice_name(cls):  # LeRobot resolves others
+            return super().from_pretrained(pretrained_name_or_path, **kwargs)
+        del fields["type"]
+        return draccus.decode(cls, fields)

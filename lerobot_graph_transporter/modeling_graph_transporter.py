@@ -272,6 +272,9 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         from lerobot_graph_transporter.hub import check_local_checkpoint
 
         check_local_checkpoint(pretrained_name_or_path, needs_config=kwargs.get("config") is None)
+        if kwargs.get("config") is None:  # LeRobot's base-class load leaves a temp file behind
+            loading = {k: v for k, v in kwargs.items() if k not in ("config", "strict")}
+            kwargs["config"] = GraphTransporterConfig.from_pretrained(pretrained_name_or_path, **loading)
         token = _LOADING_CHECKPOINT.set(True)
         try:
             return super().from_pretrained(pretrained_name_or_path, *args, **kwargs)

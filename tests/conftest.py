@@ -51,6 +51,25 @@ def built_once(tmp_path_factory, name: str, build: Callable[[Path], None]) -> Pa
     return folder
 
 
+@pytest.fixture(scope="session", autouse=True)
+def scratch_in_the_session_folder(tmp_path_factory):
+    """What the tests and their subprocesses (lerobot-train, lerobot-eval) put in the temp folder
+    and in datasets' Arrow cache stays in this session's folder, which pytest prunes. Before, a
+    day of test runs here left a thousand ``tmp*.json`` in /tmp (LeRobot's config loader) and 750
+    Arrow caches, 112 MB, in ~/.cache/huggingface/datasets (one per dataset folder loaded)."""
+    import tempfile
+
+    import datasets
+
+    temp, arrow = tmp_path_factory.mktemp("temp"), tmp_path_factory.mktemp("arrow")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(tempfile, "tempdir", str(temp))
+        patch.setattr(datasets.config, "HF_DATASETS_CACHE", arrow)
+        patch.setenv("TMPDIR", str(temp))
+        patch.setenv("HF_DATASETS_CACHE", str(arrow))
+        yield
+
+
 @pytest.fixture
 def one_thread():
     """Tiny nets gain nothing from threads, and spinning threads crawl on a shared CPU."""

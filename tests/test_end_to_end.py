@@ -997,6 +997,22 @@ def test_logged_runs_get_their_thread_cap_and_label(tmp_path, capsys):
     assert capsys.readouterr().out == f"    [graph] step:1 threads 1 1 {'x' * 250} place_px_error:7.5\n"
 
 
+def test_logged_runs_get_a_temp_folder_of_their_own_removed_after(tmp_path, monkeypatch):
+    """LeRobot's tools leave a tmp*.json at every policy-config load: a run's temp files go to a
+    folder of its own inside the usual temp folder, and that folder goes when the run ends."""
+    import tempfile
+
+    temp = tmp_path / "temp"
+    temp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))
+    probe = "import tempfile; print('left', tempfile.NamedTemporaryFile(delete=False, suffix='.json').name)"
+    log = tmp_path / "probe.log"
+    lerobot_runs._run_logged([sys.executable, "-c", probe], log, echo=False)
+    left = Path(log.read_text().split("left ")[1].strip())
+    assert left.parent.parent == temp and not left.exists()
+    assert sorted(temp.iterdir()) == []
+
+
 def test_echoed_training_lines_say_their_exact_step_and_the_time_left(tmp_path, capsys):
     """A run resumed at step 1,000 logging every 500 of 3,000: LeRobot prints "2K" for 1,500,
     the echo counts on from the start step and prices the steps left at the line's own pace."""

@@ -607,6 +607,25 @@ def test_save_and_load_give_identical_actions(tmp_path, tiny_dataset):
     assert loaded.config.fcn_width == 8 and loaded.config.use_graph
 
 
+def test_loading_a_checkpoint_reads_lerobots_config_and_leaves_no_temp_file(tmp_path, monkeypatch):
+    """LeRobot's config loader leaves a tmp*.json in the temp folder at every load; ours reads the
+    same config (one with non-default fields, nested features included) and leaves nothing."""
+    import tempfile
+
+    from lerobot.configs.policies import PreTrainedConfig
+
+    cfg = small_config(use_graph=False, knn=3, pick_prior="chain", optimizer_lr=5e-4)
+    GraphTransporterPolicy(cfg).save_pretrained(tmp_path / "ckpt")
+    temp = tmp_path / "temp"
+    temp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))
+    loaded = GraphTransporterPolicy.from_pretrained(tmp_path / "ckpt").config
+    assert GraphTransporterConfig.from_pretrained(str(tmp_path / "ckpt")) == cfg
+    assert sorted(temp.iterdir()) == []
+    assert loaded == cfg == PreTrainedConfig.from_pretrained(tmp_path / "ckpt")
+    assert len(list(temp.iterdir())) == 1  # the check sees a leak: LeRobot's loader leaves one
+
+
 @pytest.mark.parametrize("name", ["graph_transporter", "graph_transporter_pretrained_detector", "baseline"])
 def test_ready_configs_hold_valid_policy_settings(name):
     import json

@@ -12,6 +12,7 @@ import re
 import shutil
 import subprocess
 import sys
+import tempfile
 from collections.abc import Callable, Collection, Mapping
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -127,7 +128,10 @@ def _run_logged(
         env["OMP_NUM_THREADS"] = env["MKL_NUM_THREADS"] = str(threads)
     prefix = f"[{label}] " if label else ""
     shown = progress or training_progress()
-    with open(log_path, "a") as log:
+    # LeRobot 0.6.1 leaves a tmp*.json in the temp folder at every policy-config load (see
+    # GraphTransporterConfig.from_pretrained): a folder of the run's own, removed after, takes them.
+    with open(log_path, "a") as log, tempfile.TemporaryDirectory(prefix="lerobot-run-") as scratch:
+        env["TMPDIR"] = scratch
         log.write("$ " + " ".join(cmd) + "\n")
         log.flush()
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
