@@ -10,6 +10,8 @@ import os
 import sys
 from pathlib import Path
 
+from lerobot_graph_transporter.argument_types import output_file, output_folder
+
 DEFAULT_ROOT = Path("outputs/datasets/graph_transporter_demos")
 DEFAULT_REPO_ID = "local/graph_transporter_demos"
 
@@ -26,7 +28,7 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
             "rollouts labelled by the oracle instead (DAgger; docs/design.md)."
         ),
     )
-    p.add_argument("--root", type=Path, default=DEFAULT_ROOT, help="dataset folder")
+    p.add_argument("--root", type=output_folder, default=DEFAULT_ROOT, help="dataset folder")
     p.add_argument("--repo-id", default=DEFAULT_REPO_ID, help="dataset repo id (user/name)")
     p.add_argument("--tasks-per-object", type=int, default=500, help="tasks for each object")
     p.add_argument("--objects", nargs="+", default=["rope", "ring"], choices=["rope", "ring"], help="objects")
@@ -96,6 +98,13 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         **InferenceOverrides.from_args(args).given(),
     )
     _check_repo_id(args.repo_id)
+    sizes, fractions = plan.split_sizes(), {"val": plan.val_fraction, "test": plan.test_fraction}
+    if empty := [split for split, share in fractions.items() if share > 0 and sizes[split] == 0]:
+        print(
+            f"note: --tasks-per-object {plan.tasks_per_object} leaves no task for the {' and '.join(empty)} "
+            "split (3 or more give each a task); `imitation` measures the test split",
+            file=sys.stderr,
+        )
     report = generate(
         args.root,
         args.repo_id,
@@ -158,7 +167,7 @@ def _add_merge(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("shards", nargs="+", type=Path, help="dataset folders, in the order wanted")
-    p.add_argument("--root", type=Path, required=True, help="new folder for the merged dataset")
+    p.add_argument("--root", type=output_folder, required=True, help="new folder for the merged dataset")
     p.add_argument("--repo-id", default=DEFAULT_REPO_ID, help="repo id of the merged dataset")
 
 
@@ -181,7 +190,9 @@ def _add_export_detector(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("--policy.path", dest="policy_path", required=True, help="checkpoint folder or Hub id")
-    p.add_argument("--output", type=Path, required=True, help="the .safetensors file to write")
+    p.add_argument(
+        "--output", type=output_file(".safetensors"), required=True, help="the .safetensors file to write"
+    )
 
 
 def _cmd_export_detector(args: argparse.Namespace) -> int:
@@ -214,7 +225,9 @@ def _add_pretrain_detector(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--root", type=Path, default=DEFAULT_ROOT, help="dataset folder")
     p.add_argument("--repo-id", default=DEFAULT_REPO_ID, help="dataset repo id (user/name)")
-    p.add_argument("--output", type=Path, required=True, help="the .safetensors file to write")
+    p.add_argument(
+        "--output", type=output_file(".safetensors"), required=True, help="the .safetensors file to write"
+    )
     p.add_argument("--steps", type=int, default=d.steps, help="optimizer steps")
     p.add_argument("--batch-size", type=int, default=d.batch_size, help="frame pairs per step")
     p.add_argument("--lr", type=float, default=d.lr, help="Adam learning rate")
@@ -228,6 +241,7 @@ def _add_pretrain_detector(sub: argparse._SubParsersAction) -> None:
 def _cmd_pretrain_detector(args: argparse.Namespace) -> int:
     from lerobot_graph_transporter.keypoint_pretraining import DetectorTraining, pretrain_detector
 
+    _check_repo_id(args.repo_id)
     settings = DetectorTraining(
         steps=args.steps,
         batch_size=args.batch_size,
@@ -309,6 +323,10 @@ def main(argv: list[str] | None = None) -> int:
         # so no traceback; stdout goes to devnull so the interpreter's final flush stays quiet.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
+    except OSError as e:  # (after BrokenPipeError, an OSError) a full disk, a folder gone: no traceback
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"graph-transporter {args.command}: error: {where}{e.strerror or e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -20,6 +20,14 @@ def test_a_failed_write_leaves_the_earlier_file_and_no_partial_one(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["imitation_test.json"]
 
 
+def test_a_write_into_a_missing_folder_names_the_file_asked_for(tmp_path):
+    path = tmp_path / "missing" / "errors.json"
+    with pytest.raises(FileNotFoundError) as failed:
+        write_text_atomically(path, "{}")
+    assert failed.value.filename == str(path) and "partial" not in str(failed.value)
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_the_file_gets_the_permissions_a_plain_write_gives(tmp_path):
     plain, whole = tmp_path / "plain.json", tmp_path / "whole.json"
     plain.write_text("{}")

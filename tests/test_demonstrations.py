@@ -293,6 +293,22 @@ def test_bad_arguments_fail_before_any_work(tmp_path, capsys, args, message):
     assert not root.exists() and not staging_dir(root).exists()
 
 
+def test_a_plan_too_small_for_held_out_splits_says_so_before_generating(tmp_path, capsys, monkeypatch):
+    def stop(*args, **kwargs):
+        raise ValueError("stopped before generating")
+
+    monkeypatch.setattr("lerobot_graph_transporter.demonstrations.generate.generate", stop)
+    for per_object, fractions, note in (
+        ("2", [], "--tasks-per-object 2 leaves no task for the val and test split"),
+        ("1", ["--val-fraction", "0"], "--tasks-per-object 1 leaves no task for the test split"),
+        ("3", [], None),
+    ):
+        argv = ["generate", "--root", str(tmp_path / "d"), "--tasks-per-object", per_object, *fractions]
+        assert cli_main(argv) == 2
+        err = capsys.readouterr().err
+        assert "stopped before generating" in err and (note in err if note else "note:" not in err), err
+
+
 def test_root_with_a_different_dataset_is_refused(tiny_dataset, tmp_path, capsys):
     code = cli_main(
         [

@@ -150,7 +150,7 @@ def test_imitation_command_prints_each_goal_shape(trained, tiny_dataset, tmp_pat
     from lerobot_graph_transporter.cli import main as cli_main
 
     ckpt = trained / "checkpoints" / "last" / "pretrained_model"
-    out = tmp_path / "errors.json"
+    out = tmp_path / "not yet made" / "errors.json"  # --output makes its folder
     assert (
         cli_main(
             [
@@ -696,6 +696,22 @@ def _fake_dataset(folder: Path, seeds: list[int]) -> Path:
     (folder / SIDECAR).parent.mkdir(parents=True)
     (folder / SIDECAR).write_text(json.dumps({"plan": {}, "episodes": episodes}))
     return folder
+
+
+def test_compare_names_the_run_whose_file_is_not_a_summary_and_refuses_a_label_twice(tmp_path, capsys):
+    from lerobot_graph_transporter.cli import main as cli_main
+
+    good = tmp_path / "good.json"
+    good.write_text(json.dumps({"rope": {"episode_successes": [True, False]}}))
+    (tmp_path / "notes.txt").write_text("not json")
+    (tmp_path / "list.json").write_text("[1, 2]")
+    for runs, message in (
+        ([f"a={good}", f"b={tmp_path / 'notes.txt'}"], f"b: {tmp_path / 'notes.txt'} is not JSON"),
+        ([f"a={good}", f"b={tmp_path / 'list.json'}"], "b: " + f"{tmp_path / 'list.json'} is not a summary"),
+        ([f"a={good}", f"a={good}"], "label 'a' given twice"),
+    ):
+        assert cli_main(["compare", *runs]) == 2
+        assert message in capsys.readouterr().err
 
 
 def test_compare_pairs_the_imitation_errors_kept_beside_each_evaluation(tmp_path, monkeypatch, capsys):

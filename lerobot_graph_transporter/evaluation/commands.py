@@ -10,6 +10,7 @@ from contextlib import ExitStack
 from dataclasses import asdict
 from pathlib import Path
 
+from lerobot_graph_transporter.argument_types import check_device, device_name, output_file, output_folder
 from lerobot_graph_transporter.atomic_files import write_text_atomically
 from lerobot_graph_transporter.evaluation.results import NOTES_FILE, cell
 from lerobot_graph_transporter.folder_lock import hold_folder
@@ -21,6 +22,7 @@ DEFAULT_OUTPUT = {"demo": Path("outputs/demo"), "paper": Path("outputs/reproduce
 def _cmd_imitation(args: argparse.Namespace) -> int:
     from lerobot_graph_transporter.evaluation.imitation import evaluate_imitation
 
+    check_device(args.device)
     errors = evaluate_imitation(
         args.policy_path,
         args.dataset_root,
@@ -35,11 +37,13 @@ def _cmd_imitation(args: argparse.Namespace) -> int:
         for shape, part in [("all", e), *e["by_shape"].items()]:
             print(f"| {obj} | {shape} | {part['e_pick']:.3f} | {part['e_place']:.3f} | {part['n_frames']} |")
     if args.output:
+        args.output.parent.mkdir(parents=True, exist_ok=True)
         write_text_atomically(args.output, json.dumps(errors, indent=2))
     return 0
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
+    check_device(args.device)
     with ExitStack() as held:  # the measurement's lock, once its files' names are known
         return _evaluate(args, held)
 
@@ -240,6 +244,7 @@ def _reproduce(args: argparse.Namespace, preset_name: str) -> int:
     results_dir = args.results_dir or (Path("docs") if preset_name == "paper" else output_dir)
     if getattr(args, "notes_only", False):
         return _rewrite_notes(results_dir)
+    check_device(args.device)
     models = ("graph_transporter", "baseline")
     if args.with_ground_truth_keypoints:
         models += ("ground_truth_keypoints",)
@@ -297,13 +302,17 @@ PRESET_FLAGS = {
 def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
     from lerobot_graph_transporter.evaluation.protocol import PRESETS
 
-    p.add_argument("--output-dir", type=Path, default=None, help="where data, checkpoints and logs go")
-    p.add_argument("--results-dir", type=Path, default=None, help="where results.md/json and figures go")
+    p.add_argument(
+        "--output-dir", type=output_folder, default=None, help="where data, checkpoints and logs go"
+    )
+    p.add_argument(
+        "--results-dir", type=output_folder, default=None, help="where results.md/json and figures go"
+    )
     for flag, (field, text) in PRESET_FLAGS.items():
         values = ", ".join(f"{name} {getattr(preset, field)}" for name, preset in PRESETS.items())
         help_text = f"{text} (default: the preset's; {values})"
         p.add_argument(flag, type=int, default=argparse.SUPPRESS, help=help_text)
-    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda, cuda:N, mps or xpu")
     p.add_argument(
         "--with-ground-truth-keypoints",
         action="store_true",
@@ -418,8 +427,10 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     _add_dataset_arguments(p)
     add_inference_arguments(p)
     p.add_argument("--batch-size", type=_positive_int, default=16, help="frames per forward pass")
-    p.add_argument("--device", default="cpu", help="cpu or cuda")
-    p.add_argument("--output", default=None, help="also write the errors as JSON here")
+    p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda, cuda:N, mps or xpu")
+    p.add_argument(
+        "--output", type=output_file(), default=None, help="also write the errors as JSON here (folders made)"
+    )
     p.set_defaults(handler=_cmd_imitation)
 
     from lerobot_graph_transporter.evaluation.protocol import ENV_TASKS, EVAL_SEED
@@ -438,7 +449,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--policy.path", dest="policy_path", type=Path, required=True, help="checkpoint folder")
     _add_dataset_arguments(p, required=False)
     add_inference_arguments(p)
-    p.add_argument("--output-dir", type=Path, required=True, help="where the measurements are kept")
+    p.add_argument("--output-dir", type=output_folder, required=True, help="where the measurements are kept")
     p.add_argument("--eval-episodes", type=_positive_int, default=100, help="held-out tasks per object")
     p.add_argument(
         "--objects",
@@ -480,7 +491,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "test-time augmentation), so summary.json has no e_pick / e_place and the table shows n/a, "
         "unless an earlier run in the same folder measured them (then they are kept)",
     )
-    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda, cuda:N, mps or xpu")
     p.add_argument(
         "--threads",
         type=_positive_int,

@@ -36,7 +36,12 @@ def load_run(label: str, path: Path) -> dict:
         return runs
     if not path.is_file():
         raise ValueError(f"{label}: no such file or folder {path}")
-    summary = json.loads(path.read_text())
+    try:
+        summary = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{label}: {path} is not JSON ({e}); give evaluate's summary.json") from e
+    if not isinstance(summary, dict):
+        raise ValueError(f"{label}: {path} is not a summary.json (not a JSON object)")
     # evaluate records its objects; older files hold both, or one (the chain controller's rope)
     objects = summary.get("objects") or [obj for obj in OBJECTS if obj in summary] or list(OBJECTS)
     for obj in objects:
@@ -76,6 +81,8 @@ def run_compare(args: argparse.Namespace) -> int:
         label, sep, path = run.partition("=")
         if not sep or not label:
             raise ValueError(f"expected LABEL=PATH, got {run!r}")
+        if label in runs:
+            raise ValueError(f"label {label!r} given twice: each run needs its own")
         runs[label] = load_run(label, Path(path))
     if len(runs) < 2:
         raise ValueError("compare needs at least two LABEL=PATH runs")
