@@ -85,6 +85,8 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     from lerobot_graph_transporter.demonstrations.plan import GenerationPlan
     from lerobot_graph_transporter.inference_overrides import InferenceOverrides
 
+    if args.private and not args.push_to_hub:
+        raise ValueError("--private applies to the upload: give it with --push-to-hub")
     plan = GenerationPlan(
         tasks_per_object=args.tasks_per_object,
         objects=tuple(args.objects),

@@ -112,6 +112,12 @@ class GraphTransporterPolicy(PreTrainedPolicy):
             )
             if config.detector_path and not _LOADING_CHECKPOINT.get():
                 self.load_detector(config.detector_path)
+            elif not config.train_detector and not _LOADING_CHECKPOINT.get():  # a checkpoint's own is kept
+                logging.getLogger(__name__).warning(
+                    "train_detector=false without detector_path: the keypoint detector stays at its "
+                    "random initial weights. Give --policy.detector_path (`graph-transporter "
+                    "pretrain-detector` makes one) or leave train_detector true to train it jointly"
+                )
             if not config.train_detector:
                 self.detector.requires_grad_(False)
         if config.se2_augmentation:
@@ -269,15 +275,23 @@ class GraphTransporterPolicy(PreTrainedPolicy):
     @classmethod
     def from_pretrained(cls, pretrained_name_or_path: str | Path, *args: Any, **kwargs: Any):
         """As LeRobot's, with errors that say what is wrong with a local checkpoint and how to fix it."""
+        from huggingface_hub.errors import LocalEntryNotFoundError
+
         from lerobot_graph_transporter.hub import check_local_checkpoint
 
         check_local_checkpoint(pretrained_name_or_path, needs_config=kwargs.get("config") is None)
-        if kwargs.get("config") is None:  # LeRobot's base-class load leaves a temp file behind
-            loading = {k: v for k, v in kwargs.items() if k not in ("config", "strict")}
-            kwargs["config"] = GraphTransporterConfig.from_pretrained(pretrained_name_or_path, **loading)
         token = _LOADING_CHECKPOINT.set(True)
         try:
+            if kwargs.get("config") is None:  # LeRobot's base-class load leaves a temp file behind
+                loading = {k: v for k, v in kwargs.items() if k not in ("config", "strict")}
+                kwargs["config"] = GraphTransporterConfig.from_pretrained(pretrained_name_or_path, **loading)
             return super().from_pretrained(pretrained_name_or_path, *args, **kwargs)
+        except LocalEntryNotFoundError as e:  # huggingface_hub's says neither which repo nor why
+            raise FileNotFoundError(
+                f"{pretrained_name_or_path} is no local checkpoint folder, and the Hugging Face cache "
+                "does not hold it while downloads are off (HF_HUB_OFFLINE=1, or no network): fetch it "
+                f"once online (`hf download {pretrained_name_or_path}`) or give its folder"
+            ) from e
         finally:
             _LOADING_CHECKPOINT.reset(token)
 
@@ -499,22 +513,43 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         )
 
     def load_detector(self, path: str | Path) -> None:
-        """Load pretrained detector weights (a ``.safetensors`` file of its state dict)."""
+        """Load pretrained detector weights (a ``.safetensors`` file of its state dict), with an
+        error that says what to change when the file is not one, or was made with other settings."""
+        import json
+
+        from safetensors import SafetensorError
         from safetensors.torch import load_file
 
         path = Path(path)
+        make = (
+            "make one with `graph-transporter pretrain-detector --root <dataset> --repo-id <id> "
+            f"--output {path}`"
+        )
+        if path.is_dir():
+            raise ValueError(f"--policy.detector_path {path} is a folder; give the .safetensors file itself")
         if not path.is_file():
-            raise FileNotFoundError(
-                f"--policy.detector_path {path} does not exist; make it with `graph-transporter "
-                f"pretrain-detector --root <dataset> --repo-id <id> --output {path}`"
-            )
+            raise FileNotFoundError(f"--policy.detector_path {path} does not exist; {make}")
+        try:
+            weights = load_file(str(path))
+        except SafetensorError as e:
+            raise ValueError(f"--policy.detector_path {path} is not a .safetensors file ({e}); {make}") from e
         assert self.detector is not None
-        missing, unexpected = self.detector.load_state_dict(load_file(str(path)), strict=False)
-        if missing or unexpected:
-            raise ValueError(
-                f"{path} does not hold KeypointDetector weights for these settings "
-                f"(missing {missing[:3]}..., unexpected {unexpected[:3]}...)"
+        ours = self.detector.state_dict()
+        clashes = [k for k in ours.keys() & weights.keys() if ours[k].shape != weights[k].shape]
+        missing, unexpected = ours.keys() - weights.keys(), weights.keys() - ours.keys()
+        if clashes or missing or unexpected:
+            report = path.with_name(path.name + ".json")  # pretrain-detector's, with its settings
+            made = json.loads(report.read_text()).get("settings", {}) if report.is_file() else {}
+            flags = {"num_keypoints": made.get("num_keypoints"), "detector_width": made.get("width")}
+            hint = " ".join(f"--policy.{k}={v}" for k, v in flags.items() if v is not None) or (
+                "the --policy.num_keypoints and --policy.detector_width it was made with"
             )
+            raise ValueError(
+                f"--policy.detector_path {path} holds a keypoint detector of other settings than this "
+                f"policy's (num_keypoints {self.config.num_keypoints}, detector_width "
+                f"{self.config.detector_width}): train with {hint}"
+            )
+        self.detector.load_state_dict(weights)
 
 
 def _argmax_error(logits: Tensor, target_rc: Tensor) -> float:

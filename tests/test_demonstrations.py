@@ -280,6 +280,7 @@ def test_killed_generator_resumes(tmp_path):
         (["--workers", "0"], "workers"),
         (["--repo-id", "no-slash"], "repo-id"),
         (["--task-range", "9:3"], "task-range"),
+        (["--private"], "--private applies to the upload"),
     ],
 )
 def test_bad_arguments_fail_before_any_work(tmp_path, capsys, args, message):

@@ -127,6 +127,13 @@ def _hub_cache_with(ckpt: Path, cache: Path, repo_id: str) -> None:
     (repo_dir / "refs" / "main").write_text(commit)
 
 
+def test_a_repo_id_the_offline_cache_lacks_is_named_with_what_to_do(tmp_path):
+    with pytest.raises(FileNotFoundError) as missing:
+        GraphTransporterPolicy.from_pretrained("user/not-cached", cache_dir=tmp_path)
+    assert "user/not-cached is no local checkpoint folder" in str(missing.value)
+    assert "HF_HUB_OFFLINE=1" in str(missing.value)
+
+
 def test_lerobot_eval_loads_a_repo_id_offline_from_the_cache(trained, tmp_path):
     ckpt = trained / "checkpoints" / "last" / "pretrained_model"
     cache = tmp_path / "hf_cache"

@@ -50,6 +50,38 @@ def test_writes_weights_and_a_report_the_policy_can_use(tmp_path, tiny_dataset, 
         GraphTransporterPolicy(loaded.config)  # but a new training run needs the file
 
 
+def test_a_detector_file_that_is_not_one_or_of_other_settings_says_what_to_change(tmp_path, caplog):
+    from test_policy import small_config
+
+    from lerobot_graph_transporter.model.keypoints import KeypointDetector
+    from lerobot_graph_transporter.modeling_graph_transporter import GraphTransporterPolicy
+
+    def policy_with(path, **settings):
+        return GraphTransporterPolicy(small_config(detector_path=str(path), train_detector=False, **settings))
+
+    detector = tmp_path / "det.safetensors"
+    kpt.save_detector(KeypointDetector(16, 3, 8, 10.0), detector)
+    assert policy_with(detector, detector_width=8).detector is not None
+    (tmp_path / "notes.safetensors").write_text("not weights")
+    for path, error, message in (
+        (tmp_path, ValueError, "is a folder; give the .safetensors file itself"),
+        (tmp_path / "notes.safetensors", ValueError, "is not a .safetensors file"),
+        (detector, ValueError, "other settings than this policy's (num_keypoints 16, detector_width 16)"),
+    ):
+        with pytest.raises(error, match="detector_path") as refused:
+            policy_with(path, detector_width=16)
+        assert message in str(refused.value)
+    # pretrain-detector's report beside the file names the flags to give
+    made_with = {"settings": {"num_keypoints": 16, "width": 8}}
+    (tmp_path / "det.safetensors.json").write_text(json.dumps(made_with))
+    with pytest.raises(ValueError, match="train with --policy.num_keypoints=16 --policy.detector_width=8"):
+        policy_with(detector, detector_width=16)
+    # frozen without a file: a random detector, said
+    with caplog.at_level("WARNING"):
+        GraphTransporterPolicy(small_config(train_detector=False))
+    assert "stays at its random initial weights" in caplog.text
+
+
 def test_resumes_to_the_same_weights_after_an_interruption(tmp_path, tiny_dataset, monkeypatch, one_thread):
     settings = DetectorTraining(**SMALL)
     straight = tmp_path / "straight.safetensors"

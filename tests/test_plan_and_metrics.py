@@ -382,11 +382,11 @@ def test_reproduce_notes_only_rewrites_the_notes_and_nothing_else(monkeypatch, t
 
     monkeypatch.setattr(reproduce_module, "reproduce", lambda *a, **k: pytest.fail("must not run"))
     args = ["reproduce", "--notes-only", "--results-dir", str(tmp_path)]
-    with pytest.raises(SystemExit, match="run `graph-transporter reproduce` first"):
-        cli_main(args)
+    assert cli_main(args) == 2
+    assert "reproduce: error: " in (err := capsys.readouterr().err) and "reproduce` first" in err
     write_results(_fake_results(), {"notes": "old analysis"}, tmp_path)
-    with pytest.raises(SystemExit, match=NOTES_FILE):
-        cli_main(args)
+    assert cli_main(args) == 2
+    assert f"{NOTES_FILE} does not exist: write the notes there first" in capsys.readouterr().err
     (tmp_path / NOTES_FILE).write_text("new analysis\n")
     assert cli_main(args) == 0
     md = (tmp_path / "results.md").read_text()

@@ -269,10 +269,10 @@ def _rewrite_notes(results_dir: Path) -> int:
 
     md_path, notes_path = results_dir / "results.md", results_dir / NOTES_FILE
     if not md_path.is_file():
-        raise SystemExit(f"{md_path} does not exist: run `graph-transporter reproduce` first")
+        raise FileNotFoundError(f"{md_path} does not exist: run `graph-transporter reproduce` first")
     notes = read_notes(results_dir)
     if notes is None:
-        raise SystemExit(f"{notes_path} does not exist: write the notes there first")
+        raise FileNotFoundError(f"{notes_path} does not exist: write the notes there first")
     write_text_atomically(md_path, replace_notes(md_path.read_text(), notes))
     print(f"{md_path}: Notes section replaced by {notes_path}")
     return 0
