@@ -24,9 +24,8 @@ def write_text_atomically(path: str | Path, text: str) -> None:
         with open(partial, "w") as f:
             f.write(text)
         os.replace(partial, path)
-    except OSError as e:  # named by the file asked for, not the partial one the user never saw
+    except BaseException as e:
         partial.unlink(missing_ok=True)
-        raise type(e)(e.errno, e.strerror, str(path)) from e
-    except BaseException:
-        partial.unlink(missing_ok=True)
+        if isinstance(e, OSError):  # named by the file asked for, not the partial one never seen
+            raise type(e)(e.errno, e.strerror, str(path)) from e
         raise

@@ -101,6 +101,11 @@ def save_detector(detector: KeypointDetector, path: Path) -> None:
     save_file({k: v.contiguous() for k, v in detector.state_dict().items()}, str(path))
 
 
+def report_path(output: Path) -> Path:
+    """The .json report beside a pretrained detector: its settings, loss and val coverage."""
+    return output.with_name(output.name + ".json")
+
+
 def _state_path(output: Path) -> Path:
     return output.with_name(output.name + ".partial.pt")
 
@@ -120,9 +125,9 @@ def pretrain_detector(
     root, output = Path(root), Path(output)
     if output.suffix != ".safetensors":
         raise ValueError(f"--output must end in .safetensors, got {output}")
-    report_path = output.with_name(output.name + ".json")
-    if output.exists() and report_path.exists():
-        return json.loads(report_path.read_text())
+    report_file = report_path(output)
+    if output.exists() and report_file.exists():
+        return json.loads(report_file.read_text())
     torch.manual_seed(settings.seed)
     detector = KeypointDetector(settings.num_keypoints, 3, settings.width, 1.0 / settings.mask_std)
     optimizer = torch.optim.Adam(detector.parameters(), lr=settings.lr)
@@ -197,6 +202,6 @@ def pretrain_detector(
             f"--policy.mask_std={settings.mask_std}",
         ],
     }
-    report_path.write_text(json.dumps(report, indent=2))
+    report_file.write_text(json.dumps(report, indent=2))
     state_path.unlink(missing_ok=True)
     return report

@@ -538,7 +538,9 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         clashes = [k for k in ours.keys() & weights.keys() if ours[k].shape != weights[k].shape]
         missing, unexpected = ours.keys() - weights.keys(), weights.keys() - ours.keys()
         if clashes or missing or unexpected:
-            report = path.with_name(path.name + ".json")  # pretrain-detector's, with its settings
+            from lerobot_graph_transporter.keypoint_pretraining import report_path
+
+            report = report_path(path)  # pretrain-detector's, with the settings it was made with
             made = json.loads(report.read_text()).get("settings", {}) if report.is_file() else {}
             flags = {"num_keypoints": made.get("num_keypoints"), "detector_width": made.get("width")}
             hint = " ".join(f"--policy.{k}={v}" for k, v in flags.items() if v is not None) or (
