@@ -40,6 +40,15 @@ def output_folder(text: str) -> Path:
     return path
 
 
+def new_folder(text: str) -> Path:
+    """A folder the command makes, refusing one that exists (``merge`` writes a new dataset)."""
+    path = Path(text).expanduser()
+    if path.exists():
+        raise argparse.ArgumentTypeError(f"{path} exists; give a new folder")
+    _creatable(path, "folder")
+    return path
+
+
 def output_file(suffix: str | None = None) -> Callable[[str], Path]:
     """A file the command writes (its folder made if missing), ending in ``suffix`` when given."""
 
@@ -53,6 +62,27 @@ def output_file(suffix: str | None = None) -> Callable[[str], Path]:
         return path
 
     return parse
+
+
+def _number(convert: Callable[[str], float], kind: str, ok: Callable[[float], bool], need: str):
+    """An argparse type converting with ``convert``, refusing, while parsing, what ``ok`` rejects."""
+
+    def parse(text: str):
+        try:
+            value = convert(text)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {kind}") from err
+        if not ok(value):
+            raise argparse.ArgumentTypeError(f"{need}, got {value}")
+        return value
+
+    return parse
+
+
+positive_int: Callable[[str], int] = _number(int, "an integer", lambda v: v >= 1, "must be >= 1")
+"""A count, refused before any work starts when it is not >= 1."""
+positive_float: Callable[[str], float] = _number(float, "a number", lambda v: v > 0, "must be > 0")
+"""A rate or a width, refused while parsing when it is not > 0 (nan included)."""
 
 
 def device_name(text: str) -> str:

@@ -1,5 +1,5 @@
 """``graph-transporter``: the project's command line (generate, episodes, merge,
-pretrain-detector, export-detector, imitation, evaluate, reproduce, demo). Training and evaluation go
+pretrain-detector, export-detector, imitation, evaluate, compare, reproduce, demo). Training and evaluation go
 through LeRobot's own ``lerobot-train`` and ``lerobot-eval``; these commands prepare data for
 them and gather their results."""
 
@@ -8,9 +8,16 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import textwrap
 from pathlib import Path
 
-from lerobot_graph_transporter.argument_types import output_file, output_folder
+from lerobot_graph_transporter.argument_types import (
+    new_folder,
+    output_file,
+    output_folder,
+    positive_float,
+    positive_int,
+)
 
 DEFAULT_ROOT = Path("outputs/datasets/graph_transporter_demos")
 DEFAULT_REPO_ID = "local/graph_transporter_demos"
@@ -56,7 +63,8 @@ def _add_generate(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--task-range",
         default=None,
-        help="START:END slice of the task plan, to shard generation across machines",
+        help="START:END slice of the task plan, to shard generation across machines (default: the "
+        "whole plan)",
     )
     p.add_argument(
         "--policy.path",
@@ -149,10 +157,18 @@ def _add_episodes(sub: argparse._SubParsersAction) -> None:
 
 def _cmd_episodes(args: argparse.Namespace) -> int:
     import json
+    from collections import Counter
 
-    from lerobot_graph_transporter.demonstrations.generate import episodes_of
+    from lerobot_graph_transporter.demonstrations.generate import episodes_of, load_sidecar
 
-    print(json.dumps(episodes_of(args.root, args.split, args.object), separators=(",", ":")))
+    episodes = episodes_of(args.root, args.split, args.object)
+    if not episodes:
+        # An empty list would reach lerobot-train as --dataset.episodes=[]: refuse it here.
+        counts = Counter((e["split"], e["object"]) for e in load_sidecar(args.root)["episodes"])
+        held = ", ".join(f"{split} {obj}: {n}" for (split, obj), n in sorted(counts.items())) or "none"
+        wanted = " ".join(f"--{k} {v}" for k, v in (("split", args.split), ("object", args.object)) if v)
+        raise ValueError(f"{args.root} has no episodes for {wanted} (episodes it holds: {held})")
+    print(json.dumps(episodes, separators=(",", ":")))
     return 0
 
 
@@ -169,7 +185,7 @@ def _add_merge(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("shards", nargs="+", type=Path, help="dataset folders, in the order wanted")
-    p.add_argument("--root", type=output_folder, required=True, help="new folder for the merged dataset")
+    p.add_argument("--root", type=new_folder, required=True, help="new folder for the merged dataset")
     p.add_argument("--repo-id", default=DEFAULT_REPO_ID, help="repo id of the merged dataset")
 
 
@@ -230,13 +246,17 @@ def _add_pretrain_detector(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--output", type=output_file(".safetensors"), required=True, help="the .safetensors file to write"
     )
-    p.add_argument("--steps", type=int, default=d.steps, help="optimizer steps")
-    p.add_argument("--batch-size", type=int, default=d.batch_size, help="frame pairs per step")
-    p.add_argument("--lr", type=float, default=d.lr, help="Adam learning rate")
+    p.add_argument("--steps", type=positive_int, default=d.steps, help="optimizer steps")
+    p.add_argument("--batch-size", type=positive_int, default=d.batch_size, help="frame pairs per step")
+    p.add_argument("--lr", type=positive_float, default=d.lr, help="Adam learning rate")
     p.add_argument("--seed", type=int, default=d.seed, help="seed of weights and sampling")
-    p.add_argument("--num-keypoints", type=int, default=d.num_keypoints, help="keypoints (policy's too)")
-    p.add_argument("--width", type=int, default=d.width, help="channels (policy's detector_width)")
-    p.add_argument("--mask-std", type=float, default=d.mask_std, help="Gaussian std (policy's mask_std)")
+    p.add_argument(
+        "--num-keypoints", type=positive_int, default=d.num_keypoints, help="keypoints (policy's too)"
+    )
+    p.add_argument("--width", type=positive_int, default=d.width, help="channels (policy's detector_width)")
+    p.add_argument(
+        "--mask-std", type=positive_float, default=d.mask_std, help="Gaussian std (policy's mask_std)"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -265,12 +285,27 @@ def _cmd_pretrain_detector(args: argparse.Namespace) -> int:
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Shows defaults, but not the meaningless "(default: None)" of required or unset options."""
+    """Shows defaults, but not the meaningless "(default: None)" of required or unset options nor a
+    second one after a help text that says its own; wraps without splitting a word, a flag or a
+    command name, so that the examples in the help can be copied as printed."""
 
     def _get_help_string(self, action: argparse.Action) -> str | None:
-        if action.required or action.default is None:
+        if action.required or action.default is None or "(default:" in (action.help or ""):
             return action.help
         return super()._get_help_string(action)
+
+    def _split_lines(self, text: str, width: int) -> list[str]:
+        return textwrap.wrap(" ".join(text.split()), width, break_long_words=False, break_on_hyphens=False)
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        return textwrap.fill(
+            " ".join(text.split()),
+            width,
+            initial_indent=indent,
+            subsequent_indent=indent,
+            break_long_words=False,
+            break_on_hyphens=False,
+        )
 
 
 def build_parser() -> argparse.ArgumentParser:

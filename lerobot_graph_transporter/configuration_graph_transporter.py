@@ -375,11 +375,6 @@ class GraphTransporterConfig(PreTrainedConfig):
             )
 
     @property
-    def image_size(self) -> tuple[int, int]:
-        _, height, width = self.input_features[self.image_key].shape
-        return int(height), int(width)
-
-    @property
     def observation_delta_indices(self) -> list[int] | None:
         # The detector learns to reconstruct the next frame of the same episode.
         return [0, 1] if self.learns_keypoints else None
@@ -397,9 +392,12 @@ class GraphTransporterConfig(PreTrainedConfig):
         """As LeRobot's, without its litter: LeRobot 0.6.1 (``configs/policies.py``) writes the
         fields to a ``NamedTemporaryFile(delete=False)`` to parse them, so every load left a
         ``tmp*.json`` in the temp folder (a thousand a day of tests here). A local checkpoint of
-        this policy is decoded from memory instead, into the same config (tested equal); Hub ids,
-        other policies' checkpoints and CLI overrides go through LeRobot's loader."""
+        this policy is decoded from memory instead, into the same config (tested equal), and so is
+        a Hub id's config.json once huggingface_hub has it (downloaded or cached); other policies'
+        checkpoints, CLI overrides and every error go through LeRobot's loader."""
         config_file = Path(str(pretrained_name_or_path)).expanduser() / CONFIG_NAME
+        if not kwargs.get("cli_overrides") and not config_file.is_file():
+            config_file = _hub_config_file(str(pretrained_name_or_path), kwargs) or config_file
         if kwargs.get("cli_overrides") or not config_file.is_file():
             return super().from_pretrained(pretrained_name_or_path, **kwargs)
         fields = json.loads(config_file.read_text())
@@ -407,3 +405,21 @@ class GraphTransporterConfig(PreTrainedConfig):
             return super().from_pretrained(pretrained_name_or_path, **kwargs)
         del fields["type"]
         return draccus.decode(cls, fields)
+
+
+def _hub_config_file(repo_id: str, loading: dict[str, Any]) -> Path | None:
+    """The cached config.json of a Hub id, downloaded with the same options LeRobot's loader
+    passes; None where it cannot be had (a folder without one, an id absent offline: LeRobot's
+    loader then says so in its own words)."""
+    from huggingface_hub import hf_hub_download
+
+    if Path(repo_id).expanduser().is_dir():
+        return None
+    options = ("force_download", "proxies", "token", "cache_dir", "local_files_only", "revision")
+    try:
+        path = hf_hub_download(
+            repo_id=repo_id, filename=CONFIG_NAME, **{k: loading[k] for k in options if k in loading}
+        )
+    except Exception:  # noqa: BLE001 - every failure is LeRobot's loader's to report
+        return None
+    return Path(path)

@@ -187,17 +187,19 @@ def dataset_card_kwargs(root: Path) -> dict:
         for obj, c in counts.items()
     )
     plan = sidecar["plan"]
-    made_with = (
-        f"`graph-transporter generate --tasks-per-object {plan['tasks_per_object']} --seed {plan['seed']}`"
-    )
+    command, notes = f"graph-transporter generate --tasks-per-object {plan['tasks_per_object']}", []
+    command += f" --seed {plan['seed']}"
     if plan.get("objects") and tuple(plan["objects"]) != OBJECTS:
-        made_with += f" --objects {' '.join(plan['objects'])}"
+        command += f" --objects {' '.join(plan['objects'])}"
     if plan.get("goal_shapes"):
-        made_with += f" --goal-shapes {' '.join(plan['goal_shapes'])}"
+        command += f" --goal-shapes {' '.join(plan['goal_shapes'])}"
     if plan.get("bead_colors", "uniform") != "uniform":
-        made_with += f" --bead-colors {plan['bead_colors']} (beads in their own hues)"
+        command += f" --bead-colors {plan['bead_colors']}"
+        notes.append("beads in their own hues")
     if plan.get("behaviour_policy"):
-        made_with += f" --policy.path {plan['behaviour_policy']} (DAgger rollouts labelled by the oracle)"
+        command += f" --policy.path {plan['behaviour_policy']}"
+        notes.append("DAgger rollouts labelled by the oracle")
+    made_with = f"`{command}`" + (f" ({'; '.join(notes)})" if notes else "")
     if sidecar.get("sources"):
         made_with += (
             ", then `graph-transporter merge` of "

@@ -23,7 +23,7 @@ import torch
 from gym_deformable import camera
 from gym_deformable.state import unpack_environment_state
 
-from lerobot_graph_transporter.demonstrations.generate import VIDEO_BACKEND, episodes_of
+from lerobot_graph_transporter.demonstrations.generate import VIDEO_BACKEND, dataset_digest, episodes_of
 from lerobot_graph_transporter.evaluation.metrics import keypoint_coverage
 from lerobot_graph_transporter.keypoint_pretraining_config import DetectorTraining
 from lerobot_graph_transporter.model.keypoints import KeypointDetector, keypoints_to_pixels
@@ -110,6 +110,24 @@ def _state_path(output: Path) -> Path:
     return output.with_name(output.name + ".partial.pt")
 
 
+def _finished_report(output: Path, report_file: Path, root: Path, settings: DetectorTraining) -> dict:
+    """The report of the detector at ``output`` when it was pretrained with ``settings`` on ``root``;
+    a detector of other settings or data is refused rather than handed on as if it were this one."""
+    report = json.loads(report_file.read_text())
+    recorded = {**asdict(DetectorTraining()), **report.get("settings", {})}  # older reports: defaults
+    asked = asdict(settings)
+    differences = [f"{k} {recorded[k]} (asked: {v})" for k, v in asked.items() if recorded.get(k) != v]
+    trained_on = report.get("dataset", {})  # its tasks, not where it lies: a moved folder is the same
+    if trained_on.get("digest") is not None and trained_on["digest"] != dataset_digest(root):
+        differences.append(f"dataset {trained_on.get('root')} (asked: {root}, other tasks)")
+    if differences:
+        raise ValueError(
+            f"{output} is a detector pretrained with other settings: {', '.join(differences)}; pretrain "
+            f"into another file, or delete it and {report_file.name} to pretrain it again"
+        )
+    return report
+
+
 def pretrain_detector(
     root: Path,
     repo_id: str,
@@ -126,13 +144,13 @@ def pretrain_detector(
     if output.suffix != ".safetensors":
         raise ValueError(f"--output must end in .safetensors, got {output}")
     report_file = report_path(output)
-    if output.exists() and report_file.exists():
-        return json.loads(report_file.read_text())
+    if output.exists() and report_file.exists():  # done: the same run again reads its report
+        return _finished_report(output, report_file, root, settings)
     torch.manual_seed(settings.seed)
     detector = KeypointDetector(settings.num_keypoints, 3, settings.width, 1.0 / settings.mask_std)
     optimizer = torch.optim.Adam(detector.parameters(), lr=settings.lr)
     rng = np.random.default_rng(settings.seed)
-    step, elapsed, loss_trace = 0, 0.0, []
+    step, elapsed, loss_trace, running = 0, 0.0, [], None
     state_path = _state_path(output)
     if state_path.exists():
         state = torch.load(state_path, weights_only=False)
@@ -146,11 +164,11 @@ def pretrain_detector(
         rng.bit_generator.state = state["rng"]
         torch.set_rng_state(state["torch_rng"])
         step, elapsed, loss_trace = state["step"], state["elapsed"], state["loss_trace"]
+        running = state.get("running")  # the loss's moving average goes on where it was
 
     train = load_frames(root, repo_id, episodes_of(root, "train"), progress)
     output.parent.mkdir(parents=True, exist_ok=True)
     bar = tqdm(total=settings.steps, initial=step, desc="detector", disable=not progress)
-    running = None
     t0 = time.perf_counter()
     while step < settings.steps:
         pick = rng.integers(len(train.source), size=settings.batch_size)
@@ -177,6 +195,7 @@ def pretrain_detector(
                     "step": step,
                     "elapsed": elapsed + time.perf_counter() - t0,
                     "loss_trace": loss_trace,
+                    "running": running,
                 },
                 state_path.with_suffix(".tmp"),
             )
@@ -189,7 +208,12 @@ def pretrain_detector(
     save_detector(detector, output)
     report = {
         "settings": asdict(settings),
-        "dataset": {"root": str(root), "repo_id": repo_id, "train_pairs": int(len(train.source))},
+        "dataset": {
+            "root": str(root),
+            "repo_id": repo_id,
+            "digest": dataset_digest(root),
+            "train_pairs": int(len(train.source)),
+        },
         "train_seconds": round(elapsed, 1),
         "final_loss": running,
         "loss_trace": loss_trace,

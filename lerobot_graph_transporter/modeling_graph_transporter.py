@@ -163,7 +163,7 @@ class GraphTransporterPolicy(PreTrainedPolicy):
         weight = self._pick_weight(batch, current, goal, transfers)
         pick_rc, place_rc, _, _ = self._predict(current, goal, kp_current, kp_goal, extra, weight)
         if self.config.place_source == "chain":
-            place_rc = self._chain_place(batch, current, goal, pick_rc, place_rc, transfers)
+            place_rc = self._chain_place(current, pick_rc, place_rc, transfers)
         size = current.shape[-2]
         return torch.cat([pixel_index_to_table(pick_rc, size), pixel_index_to_table(place_rc, size)], dim=-1)
 
@@ -470,9 +470,7 @@ class GraphTransporterPolicy(PreTrainedPolicy):
 
     def _chain_place(
         self,
-        batch: dict[str, Tensor],
         current: Tensor,
-        goal: Tensor,
         pick_rc: Tensor,
         place_rc: Tensor,
         transfers: list,

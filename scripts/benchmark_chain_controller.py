@@ -99,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--episodes", type=int, default=100, help="held-out tasks per object")
     parser.add_argument("--seed", type=int, default=EVAL_SEED, help="seed of the first task")
-    parser.add_argument("--objects", nargs="+", default=list(TASKS), choices=list(TASKS))
+    parser.add_argument("--objects", nargs="+", default=list(TASKS), choices=list(TASKS), help="env tasks")
     parser.add_argument(
         "--output",
         type=Path,

@@ -73,14 +73,14 @@ def measure(name: str, device: str, batch_size: int, steps: int, **overrides) ->
     b = batch(batch_size, two, device)
     for i in range(steps + 2):  # 2 warm-up steps
         if i == 2:
-            if device == "cuda":
+            if device.startswith("cuda"):
                 torch.cuda.synchronize()
             start = time.perf_counter()
         loss, _ = policy.forward(b)
         opt.zero_grad()
         loss.backward()
         opt.step()
-    if device == "cuda":
+    if device.startswith("cuda"):
         torch.cuda.synchronize()
     train_s = (time.perf_counter() - start) / steps
     single = batch(1, False, device)
@@ -92,7 +92,7 @@ def measure(name: str, device: str, batch_size: int, steps: int, **overrides) ->
         n = 20
         for _ in range(n):
             policy.select_action(single)
-        if device == "cuda":
+        if device.startswith("cuda"):
             torch.cuda.synchronize()
     latency = (time.perf_counter() - start) / n
     return {
@@ -163,7 +163,7 @@ def main() -> None:
             f"{r['samples_per_s']:.1f} | {r['select_action_ms']:.0f} |"
         )
     print(f"\npeak resident memory of this process: {peak_mb:.0f} MB")
-    if args.device == "cuda":
+    if args.device.startswith("cuda"):
         print(f"peak CUDA memory: {torch.cuda.max_memory_allocated() / 2**20:.0f} MB")
 
 

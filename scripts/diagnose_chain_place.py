@@ -88,9 +88,14 @@ def main(argv: list[str] | None = None) -> int:
     import gym_deformable  # noqa: F401  (registers the envs)
     import torch
 
+    from lerobot_graph_transporter.configuration_graph_transporter import GraphTransporterConfig
     from lerobot_graph_transporter.demonstrations.dagger import PolicyActor
     from lerobot_graph_transporter.inference_overrides import InferenceOverrides
 
+    if not GraphTransporterConfig.from_pretrained(args.policy_path).use_graph:
+        parser.error(
+            f"{args.policy_path} is a Transporter without graph: it has no learned keypoints to compare"
+        )
     torch.manual_seed(0)
     actor = PolicyActor(args.policy_path, InferenceOverrides(inference_masks=args.inference_masks))
     env = gym.make(f"gym_deformable/{args.task}", disable_env_checker=True)

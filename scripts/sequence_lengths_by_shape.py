@@ -19,30 +19,33 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_graph_transporter.demonstrations.generate import load_sidecar
+from lerobot_graph_transporter.demonstrations.plan import GenerationPlan
 
 IN_PAPER_RANGE = (4, 19)
 """The paper's "mostly 4 to 19 actions" (its Fig. 5)."""
 
 
-def task_plans(episodes: list[dict]) -> list[tuple[str, int]]:
-    """(goal shape, crumpling moves) of each episode, from an env reset at its seed."""
+def task_plans(episodes: list[dict], plans: list[GenerationPlan]) -> list[tuple[str, int]]:
+    """(goal shape, crumpling moves) of each episode, from an env reset at its seed, the env drawing
+    from its plan's goal shapes (a merged dataset's episode: its source's plan)."""
     from gym_deformable.env import DeformableEnv
     from tqdm.auto import tqdm
 
-    envs: dict[str, DeformableEnv] = {}
-    plans = []
+    envs: dict[tuple[str, tuple[str, ...] | None], DeformableEnv] = {}
+    out = []
     try:
         for episode in tqdm(episodes, desc="task plans (env resets)"):
             obj = episode["object"]
-            if obj not in envs:
-                envs[obj] = DeformableEnv(obj, obs_type="state")
-            env = envs[obj]
+            shapes = plans[episode.get("source", 0)].shapes_for(obj)
+            if (obj, shapes) not in envs:
+                envs[obj, shapes] = DeformableEnv(obj, render_mode=None, obs_type="state", goal_shapes=shapes)
+            env = envs[obj, shapes]
             env.reset(seed=int(episode["seed"]))
-            plans.append((env.task_plan.shape, int(env.task_plan.n_perturbations)))
+            out.append((env.task_plan.shape, int(env.task_plan.n_perturbations)))
     finally:
         for env in envs.values():
             env.close()
-    return plans
+    return out
 
 
 def length_rows(lengths: dict[tuple[str, str], list[int]]) -> list[str]:
@@ -56,12 +59,14 @@ def length_rows(lengths: dict[tuple[str, str], list[int]]) -> list[str]:
 
 
 def tables(root: Path, split: str | None = None) -> str:
-    episodes = [e for e in load_sidecar(root)["episodes"] if split is None or e["split"] == split]
+    sidecar = load_sidecar(root)
+    plans = [GenerationPlan.from_json(source["plan"]) for source in sidecar.get("sources", [sidecar])]
+    episodes = [e for e in sidecar["episodes"] if split is None or e["split"] == split]
     if not episodes:
         raise ValueError(f"{root} has no episodes" + (f" in split {split!r}" if split else ""))
     by_shape: dict[tuple[str, str], list[int]] = defaultdict(list)
     by_count: dict[tuple[str, str], list[int]] = defaultdict(list)
-    for episode, (shape, count) in zip(episodes, task_plans(episodes), strict=True):
+    for episode, (shape, count) in zip(episodes, task_plans(episodes, plans), strict=True):
         by_shape[episode["object"], shape].append(int(episode["n_actions"]))
         by_count[episode["object"], f"{count:02d}"].append(int(episode["n_actions"]))
     lo, hi = IN_PAPER_RANGE

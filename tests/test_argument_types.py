@@ -10,7 +10,14 @@ from pathlib import Path
 import pytest
 
 from lerobot_graph_transporter import argument_types, cli
-from lerobot_graph_transporter.argument_types import device_name, output_file, output_folder
+from lerobot_graph_transporter.argument_types import (
+    device_name,
+    new_folder,
+    output_file,
+    output_folder,
+    positive_float,
+    positive_int,
+)
 
 
 def _refused(parse, text: str) -> str:
@@ -27,6 +34,18 @@ def test_an_output_folder_may_exist_or_be_made_but_not_be_or_sit_under_a_file(tm
     assert not (tmp_path / "new").exists()  # checked, not made
     assert _refused(output_folder, str(afile)) == f"{afile} is a file; give a folder"
     assert "afile is a file, not a folder" in _refused(output_folder, str(afile / "sub" / "d"))
+
+
+def test_a_new_folder_must_not_exist_and_merge_refuses_one_before_importing(tmp_path, capsys):
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    assert new_folder(str(tmp_path / "new" / "deeper")) == tmp_path / "new" / "deeper"
+    assert _refused(new_folder, str(tmp_path)) == f"{tmp_path} exists; give a new folder"
+    assert "afile is a file, not a folder" in _refused(new_folder, str(afile / "d"))
+    with pytest.raises(SystemExit) as exited:
+        cli.main(["merge", "a", "b", "--root", str(tmp_path)])
+    assert exited.value.code == 2
+    assert f"--root: {tmp_path} exists; give a new folder" in capsys.readouterr().err
 
 
 def test_an_output_file_needs_its_suffix_a_file_name_and_a_folder_that_can_be_made(tmp_path):
@@ -49,6 +68,20 @@ def test_an_output_under_a_folder_this_user_cannot_write_is_refused(tmp_path, mo
     assert f"{locked} is not writable" in _refused(output_folder, str(locked / "run"))
     assert _refused(output_folder, str(locked)) == f"folder {locked} is not writable"
     assert f"{locked} is not writable" in _refused(output_file(), str(locked / "x.json"))
+
+
+def test_counts_and_rates_are_refused_naming_the_flag(tmp_path, capsys):
+    assert positive_int("3") == 3
+    assert positive_float("1e-3") == 1e-3
+    assert _refused(positive_int, "0") == "must be >= 1, got 0"
+    assert _refused(positive_int, "2.5") == "'2.5' is not an integer"
+    assert _refused(positive_float, "-1") == "must be > 0, got -1.0"
+    assert _refused(positive_float, "nan") == "must be > 0, got nan"
+    output = str(tmp_path / "d.safetensors")
+    for flag, value in (("--lr", "0"), ("--mask-std", "0"), ("--width", "0"), ("--num-keypoints", "-2")):
+        with pytest.raises(SystemExit):
+            cli.main(["pretrain-detector", "--output", output, flag, value])
+        assert f"error: argument {flag}: must be" in capsys.readouterr().err
 
 
 def test_device_names_are_lerobots(monkeypatch):

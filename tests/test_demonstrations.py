@@ -102,6 +102,24 @@ def test_split_bookkeeping(tiny_dataset, tiny_plan):
     assert "| rope |" in (tiny_dataset / "sequence_lengths.md").read_text()
 
 
+def test_episodes_command_refuses_an_empty_selection(tiny_dataset, tmp_path, capsys):
+    """An empty list would reach lerobot-train as --dataset.episodes=[]."""
+    from lerobot_graph_transporter import cli
+    from lerobot_graph_transporter.demonstrations.generate import SIDECAR
+
+    assert cli.main(["episodes", "--root", str(tiny_dataset), "--split", "test", "--object", "ring"]) == 0
+    assert json.loads(capsys.readouterr().out) == episodes_of(tiny_dataset, "test", "ring")
+
+    sidecar = load_sidecar(tiny_dataset)
+    sidecar["episodes"] = [e for e in sidecar["episodes"] if e["split"] != "test"]
+    (tmp_path / SIDECAR).parent.mkdir(parents=True)
+    (tmp_path / SIDECAR).write_text(json.dumps(sidecar))
+    assert cli.main(["episodes", "--root", str(tmp_path), "--split", "test"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert "has no episodes for --split test (episodes it holds: train ring: 1, train rope: 1" in captured.err
+
+
 def test_replay_reproduces_recorded_images(tiny_dataset):
     from gym_deformable.env import DeformableEnv
 

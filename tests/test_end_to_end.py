@@ -82,6 +82,23 @@ def test_lerobot_train_says_which_value_is_invalid(tmp_path, flags, reason):
     assert not (tmp_path / "out").exists()
 
 
+def test_lerobot_eval_says_which_env_value_is_invalid_without_the_parsers_traceback(tmp_path):
+    """lerobot-eval's --env is not optional, so draccus's error is uncaught: one line, not 50."""
+    cmd = [
+        str(BIN / "lerobot-eval"),
+        "--env.type=deformable",
+        "--env.task=Rope-v9",
+        f"--policy.path={tmp_path / 'never_read'}",
+        f"--output_dir={tmp_path / 'out'}",
+    ]
+    run = subprocess.run(cmd, capture_output=True, text=True, env=subprocess_env(), timeout=600)
+    assert run.returncode == 1
+    assert "DeformableEnvConfig: --env.task must be one of" in run.stderr, run.stderr[-3000:]
+    assert "Couldn't instantiate class DeformableEnvConfig" in run.stderr
+    assert "draccus/parsers/decoding.py" not in run.stderr, run.stderr[-3000:]
+    assert not (tmp_path / "out").exists()
+
+
 def test_env_goal_shapes_flag_reaches_the_envs_lerobot_eval_makes():
     """--env.goal_shapes as lerobot-eval's parser reads it; left out, the gym kwargs are as before."""
     import draccus

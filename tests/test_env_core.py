@@ -131,6 +131,7 @@ def test_bad_actions(rope_env: DeformableEnv) -> None:
 def test_missed_pick_is_reported(rope_env: DeformableEnv) -> None:
     line = rope_template("line") + np.array([0.40, -0.10])
     rope_env.reset(seed=0, options={"initial_xy": line, "goal_xy": line + [0.0, 0.15]})
+    assert rope_env.task_plan.shape == "given"  # not a shape sampled beside the given goal
     before = rope_env.bead_positions()
     _, _, _, _, info = rope_env.step(np.array([0.6, 0.2, 0.3, 0.2], np.float32))
     assert not info["pick_succeeded"]

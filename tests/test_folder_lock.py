@@ -27,6 +27,47 @@ def test_a_second_hold_of_a_held_folder_stops_and_names_the_first(tmp_path):
         assert "generate" in (folder / LOCK_FILE).read_text()
 
 
+def test_a_hold_that_ends_removes_its_lock_and_the_folder_it_made_if_still_empty(tmp_path):
+    new = tmp_path / "new"
+    with pytest.raises(ValueError, match="bad flag"):
+        with hold_folder(new, "evaluate"):
+            raise ValueError("bad flag")  # refused after the folder was made: nothing left
+    assert not new.exists()
+    with hold_folder(new, "evaluate"):
+        (new / "summary.json").write_text("{}")
+    assert sorted(p.name for p in new.iterdir()) == ["summary.json"]
+    with hold_folder(tmp_path, "evaluate"):  # a folder that was there stays, empty or not
+        pass
+    assert tmp_path.is_dir()
+
+
+def test_a_waiter_on_a_lock_its_holder_removed_locks_the_new_file(tmp_path, monkeypatch):
+    """Without the check, the waiter would hold a removed file while a third run locks a new one."""
+    import threading
+
+    from lerobot_graph_transporter import folder_lock
+
+    folder = tmp_path / "cache"
+    waiting, inside = threading.Event(), []
+    monkeypatch.setattr(folder_lock, "print", lambda *args, **kwargs: waiting.set(), raising=False)
+
+    def waiter() -> None:
+        with hold_folder(folder, "imitation", wait_for="the cache"):
+            lock = folder / LOCK_FILE
+            inside.append((lock.read_text(), os.path.exists(lock)))
+            with pytest.raises(FolderInUse):  # a third run is refused: the waiter holds the file there
+                with hold_folder(folder, "imitation"):
+                    pass
+
+    with hold_folder(folder, "imitation"):
+        thread = threading.Thread(target=waiter)
+        thread.start()
+        assert waiting.wait(timeout=60)
+    thread.join(timeout=60)
+    assert inside == [(f"graph-transporter imitation (pid {os.getpid()})\n", True)]
+    assert not folder.exists()  # made by the first hold, empty at the end
+
+
 def test_a_killed_holder_leaves_no_stale_lock(tmp_path):
     folder = tmp_path / "out"
     holder = subprocess.Popen(
@@ -72,7 +113,7 @@ def test_generate_and_reproduce_refuse_a_folder_another_run_is_writing(tmp_path,
         assert main(["reproduce", "--preset", "demo", "--output-dir", str(out)]) == 2
     err = capsys.readouterr().err
     assert f"graph-transporter reproduce: error: {out} is in use by graph-transporter reproduce" in err
-    assert sorted(p.name for p in out.iterdir()) == [LOCK_FILE]  # nothing started
+    assert not out.exists()  # nothing started: the holder's lock and its empty folder went with it
 
 
 def test_evaluate_refuses_a_measurement_another_run_is_making(tmp_path, trained, capsys):
@@ -86,7 +127,7 @@ def test_evaluate_refuses_a_measurement_another_run_is_making(tmp_path, trained,
         assert main([*args, "--eval-episodes", "1"]) == 2
     err = capsys.readouterr().err
     assert f"{out} is in use by graph-transporter evaluate of summary.json" in err
-    assert sorted(p.name for p in out.iterdir()) == [lock]  # nothing started
+    assert not out.exists()  # nothing started: the holder's lock and its empty folder went with it
 
 
 def test_two_measurements_of_one_imitation_cache_make_it_once(tmp_path, monkeypatch):

@@ -134,6 +134,29 @@ def test_a_repo_id_the_offline_cache_lacks_is_named_with_what_to_do(tmp_path):
     assert "HF_HUB_OFFLINE=1" in str(missing.value)
 
 
+def test_a_repo_id_in_the_cache_loads_the_same_config_and_leaves_no_temp_file(tmp_path, monkeypatch):
+    import tempfile
+
+    from lerobot.configs.policies import PreTrainedConfig
+    from test_policy import small_config
+
+    from lerobot_graph_transporter.configuration_graph_transporter import GraphTransporterConfig
+
+    cfg = small_config(knn=3, inference_masks="pick_only")
+    GraphTransporterPolicy(cfg).save_pretrained(tmp_path / "ckpt")
+    cache = tmp_path / "hf_cache"
+    _hub_cache_with(tmp_path / "ckpt", cache, "user/graph-transporter")
+    temp = tmp_path / "temp"
+    temp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))
+    loaded = GraphTransporterPolicy.from_pretrained("user/graph-transporter", cache_dir=cache)
+    assert loaded.config == cfg
+    assert GraphTransporterConfig.from_pretrained("user/graph-transporter", cache_dir=cache) == cfg
+    assert sorted(temp.iterdir()) == []
+    assert PreTrainedConfig.from_pretrained("user/graph-transporter", cache_dir=cache) == cfg
+    assert len(list(temp.iterdir())) == 1  # the check sees a leak: LeRobot's loader leaves one
+
+
 def test_lerobot_eval_loads_a_repo_id_offline_from_the_cache(trained, tmp_path):
     ckpt = trained / "checkpoints" / "last" / "pretrained_model"
     cache = tmp_path / "hf_cache"

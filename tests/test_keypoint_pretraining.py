@@ -10,6 +10,7 @@ from conftest import TINY_REPO_ID
 from safetensors.torch import load_file
 
 from lerobot_graph_transporter import keypoint_pretraining as kpt
+from lerobot_graph_transporter.demonstrations.generate import SIDECAR
 from lerobot_graph_transporter.keypoint_pretraining import DetectorTraining, pretrain_detector
 
 SMALL = dict(steps=4, batch_size=2, width=8, checkpoint_every=2)
@@ -85,7 +86,7 @@ def test_a_detector_file_that_is_not_one_or_of_other_settings_says_what_to_chang
 def test_resumes_to_the_same_weights_after_an_interruption(tmp_path, tiny_dataset, monkeypatch, one_thread):
     settings = DetectorTraining(**SMALL)
     straight = tmp_path / "straight.safetensors"
-    pretrain_detector(tiny_dataset, TINY_REPO_ID, straight, settings, progress=False)
+    uninterrupted = pretrain_detector(tiny_dataset, TINY_REPO_ID, straight, settings, progress=False)
 
     resumed = tmp_path / "resumed.safetensors"
     original = kpt.KeypointDetector.reconstruction_loss
@@ -102,10 +103,29 @@ def test_resumes_to_the_same_weights_after_an_interruption(tmp_path, tiny_datase
         pretrain_detector(tiny_dataset, TINY_REPO_ID, resumed, settings, progress=False)
     assert (tmp_path / "resumed.safetensors.partial.pt").exists() and not resumed.exists()
     monkeypatch.setattr(kpt.KeypointDetector, "reconstruction_loss", original)
-    pretrain_detector(tiny_dataset, TINY_REPO_ID, resumed, settings, progress=False)
+    report = pretrain_detector(tiny_dataset, TINY_REPO_ID, resumed, settings, progress=False)
 
     a, b = load_file(str(straight)), load_file(str(resumed))
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert report["final_loss"] == uninterrupted["final_loss"]  # its moving average resumed too
+    assert report["loss_trace"] == uninterrupted["loss_trace"]
+
+    # Done, the same run again reads its report; other settings or data are refused, not handed on.
+    assert pretrain_detector(tiny_dataset, TINY_REPO_ID, resumed, settings, progress=False) == report
+    longer = DetectorTraining(**{**SMALL, "steps": 6})
+    with pytest.raises(ValueError, match=r"other settings: steps 4 \(asked: 6\); pretrain into another file"):
+        pretrain_detector(tiny_dataset, TINY_REPO_ID, resumed, longer, progress=False)
+    other = tmp_path / "other"  # other tasks (a dataset's digest reads its sidecar alone)
+    sidecar = json.loads((tiny_dataset / SIDECAR).read_text())
+    sidecar["episodes"] = [{**e, "seed": e["seed"] + 1} for e in sidecar["episodes"]]
+    (other / SIDECAR).parent.mkdir(parents=True)
+    (other / SIDECAR).write_text(json.dumps(sidecar))
+    with pytest.raises(ValueError, match=f"dataset {tiny_dataset} \\(asked: {other}, other tasks\\)"):
+        pretrain_detector(other, TINY_REPO_ID, resumed, settings, progress=False)
+    moved = tmp_path / "moved"  # the same tasks elsewhere: the same dataset
+    (moved / SIDECAR).parent.mkdir(parents=True)
+    (moved / SIDECAR).write_text((tiny_dataset / SIDECAR).read_text())
+    assert pretrain_detector(moved, TINY_REPO_ID, resumed, settings, progress=False) == report
 
     # A partial state from other settings is refused rather than silently mixed in.
     torch.save({"settings": {"steps": 1}}, tmp_path / "other.safetensors.partial.pt")
@@ -151,4 +171,7 @@ def test_command_line_prints_the_flags_to_train_with(tmp_path, tiny_dataset, cap
     text = capsys.readouterr().out
     assert code == 0 and out.exists()
     assert f"--policy.detector_path={out}" in text and "--policy.detector_width=8" in text
-    assert main(["pretrain-detector", "--root", str(tiny_dataset), "--output", str(out), "--steps", "0"]) == 2
+    with pytest.raises(SystemExit) as refused:  # while parsing, naming the flag
+        main(["pretrain-detector", "--root", str(tiny_dataset), "--output", str(out), "--steps", "0"])
+    assert refused.value.code == 2
+    assert "argument --steps: must be >= 1, got 0" in capsys.readouterr().err

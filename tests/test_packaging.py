@@ -104,3 +104,23 @@ def test_help_shows_real_defaults_only():
     assert "(default: 1500)" in pages["pretrain-detector"]  # an optional option keeps its default
     output = next(a for a in sub.choices["pretrain-detector"]._actions if "--output" in a.option_strings)
     assert output.required and "the .safetensors file to write\n" in pages["pretrain-detector"]
+
+
+def test_help_keeps_examples_whole_and_says_each_default_once():
+    """Wrapped help splits no word or command name, so that an example can be copied as printed."""
+    import argparse
+
+    from lerobot_graph_transporter.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    pages = {name: parser.format_help() for name, parser in sub.choices.items()}
+    example = "graph_transporter:inference_masks=pick_only,place_source=chain,"
+    example += "pick_prior=chain,chain_links=on_object"
+    assert example in pages["reproduce"] and example in pages["demo"]
+    assert "graph-transporter compare graph=" in " ".join(pages["compare"].split())
+    assert "graph-transporter compare" in pages["compare"]  # not split at its hyphen
+    for name, parser in sub.choices.items():
+        for action in parser._actions:
+            formatted = parser._get_formatter()._format_action(action)
+            assert formatted.count("(default:") <= 1, (name, action.option_strings)
+    assert "demo outputs/demo, paper outputs/reproduce" in " ".join(pages["demo"].split())

@@ -141,6 +141,38 @@ def test_invalid_config_values_are_rejected(kwargs, message):
         small_config(**kwargs)
 
 
+def test_the_parsers_wrapper_of_a_reported_error_is_one_line_other_errors_keep_their_traceback(
+    monkeypatch, capsys
+):
+    from draccus.utils import ParsingError
+
+    from lerobot_graph_transporter import config_errors
+
+    previous = []
+    monkeypatch.setattr(config_errors, "_previous_excepthook", lambda *args: previous.append(args))
+    try:
+        try:
+            small_config(num_keypoints=0)
+        except ValueError as reason:
+            raise ParsingError("Couldn't instantiate class GraphTransporterConfig") from reason
+    except ParsingError as wrapper:
+        config_errors._excepthook(ParsingError, wrapper, wrapper.__traceback__)
+    assert capsys.readouterr().err.strip() == (
+        "ParsingError: Couldn't instantiate class GraphTransporterConfig (the reason is logged above)"
+    )
+    assert previous == []
+
+    unrelated = RuntimeError("something else")
+    config_errors._excepthook(RuntimeError, unrelated, None)
+    assert previous == [(RuntimeError, unrelated, None)]
+    try:  # the reported error itself, uncaught in a user's script, keeps its traceback too
+        small_config(num_keypoints=0)
+    except ValueError as error:
+        reported = error
+        config_errors._excepthook(ValueError, error, error.__traceback__)
+    assert previous[-1][1] is reported
+
+
 def test_missing_goal_image_is_a_clear_error():
     cfg = small_config()
     del cfg.input_features["observation.images.goal"]

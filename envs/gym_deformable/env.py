@@ -270,7 +270,8 @@ class DeformableEnv(gym.Env):
     ) -> tuple[dict[str, Any], dict[str, Any]]:
         """Start a task. ``options`` may pose it explicitly: ``{"initial_xy": (n, 2),
         "goal_xy": (n, 2)}`` (either or both, table metres, beads one rest length apart);
-        whatever is missing is sampled. The goal image is rendered from the settled goal."""
+        whatever is missing is sampled (a given goal's ``task_plan.shape`` is ``"given"``, its
+        crumpling still drawn). The goal image is rendered from the settled goal."""
         super().reset(seed=seed)
         # Callers' own markers (LeRobot's rollout passes ``lerobot_new_rollout``) are ignored;
         # any other unknown key is a typo worth an error.
@@ -294,7 +295,7 @@ class DeformableEnv(gym.Env):
         else:
             self._place(goal)
             plan = sample_task(self.np_random, self.is_ring, self.goal_shapes)
-            plan.start_offset = np.zeros(2)
+            plan.shape, plan.start_offset = "given", np.zeros(2)  # not the sampled shape's goal
         self.task_plan = plan
         self.goal_xy = self.chain.xy()
         if self.obs_type != "state" or self.render_mode == "rgb_array":

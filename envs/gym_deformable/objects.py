@@ -8,7 +8,7 @@ closed by one more constraint from the last bead to the first.
 
 Collision boxes are small (a 10 mm square footprint; 10 mm tall for the ring, 4 mm for the rope,
 ``ChainPhysics.bead_half_height``) for stable stacking; the visual spheres are larger (7.5 mm
-radius = 4 px at 3.75 mm/px) and plainly coloured so the chain is clearly visible in the 128 px
+radius, 4 px across at 3.75 mm/px) and plainly coloured so the chain is clearly visible in the 128 px
 image and rendering stays cheap and deterministic; ``bead_colors="hue"`` gives each bead its own.
 """
 

@@ -168,7 +168,7 @@ def _check_behaviour(behaviour: Behaviour) -> None:
 
 
 def _worker_init() -> None:
-    import torch  # noqa: F401  (imported by LeRobot anyway; keep each worker single-threaded)
+    import torch  # imported by LeRobot anyway; keep each worker single-threaded
 
     torch.set_num_threads(1)
 
@@ -577,7 +577,7 @@ def merge(shards: list[Path], root: Path, repo_id: str) -> GenerationReport:
     ranges = sorted(tuple(s["task_range"]) for s in sources)
     merged = {
         "plan": sidecars[0]["plan"],
-        "task_range": [ranges[0][0], ranges[-1][1]],
+        "task_range": [ranges[0][0], max(end for _, end in ranges)],
         "sources": sources,
         "skipped": sum(s["skipped"] for s in sidecars),
         "dropped": sum(s["dropped"] for s in sidecars),

@@ -10,7 +10,13 @@ from contextlib import ExitStack
 from dataclasses import asdict
 from pathlib import Path
 
-from lerobot_graph_transporter.argument_types import check_device, device_name, output_file, output_folder
+from lerobot_graph_transporter.argument_types import (
+    check_device,
+    device_name,
+    output_file,
+    output_folder,
+    positive_int,
+)
 from lerobot_graph_transporter.atomic_files import write_text_atomically
 from lerobot_graph_transporter.evaluation.results import NOTES_FILE, cell
 from lerobot_graph_transporter.folder_lock import hold_folder
@@ -302,11 +308,19 @@ PRESET_FLAGS = {
 def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
     from lerobot_graph_transporter.evaluation.protocol import PRESETS
 
+    defaults = ", ".join(f"{name} {folder}" for name, folder in sorted(DEFAULT_OUTPUT.items()))
     p.add_argument(
-        "--output-dir", type=output_folder, default=None, help="where data, checkpoints and logs go"
+        "--output-dir",
+        type=output_folder,
+        default=None,
+        help=f"where data, checkpoints and logs go (default: the preset's; {defaults})",
     )
     p.add_argument(
-        "--results-dir", type=output_folder, default=None, help="where results.md/json and figures go"
+        "--results-dir",
+        type=output_folder,
+        default=None,
+        help="where results.md/json and figures go (default: docs for the paper preset, the output "
+        "folder for the demo)",
     )
     for flag, (field, text) in PRESET_FLAGS.items():
         values = ", ".join(f"{name} {getattr(preset, field)}" for name, preset in PRESETS.items())
@@ -363,19 +377,9 @@ def _add_pipeline_args(p: argparse.ArgumentParser) -> None:
         "the others (no retraining; --test-time-augmentation-rows does not multiply these, give "
         "test_time_augmentation=... in the row instead). SETTINGS: name=value pairs joined by commas, "
         "the names of the --policy.* flags of `graph-transporter evaluate`, e.g. "
-        "graph_transporter:inference_masks=pick_only,place_source=chain,pick_prior=chain,chain_links=on_object",
+        "graph_transporter:inference_masks=pick_only,place_source=chain,pick_prior=chain,chain_links=on_object"
+        " (default: no such row)",
     )
-
-
-def _positive_int(text: str) -> int:
-    """An argparse type: a count, refused before any work starts when it is not >= 1."""
-    try:
-        value = int(text)
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from err
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
 
 
 def _train_options(text: str) -> dict:
@@ -426,7 +430,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--policy.path", dest="policy_path", required=True, help="checkpoint folder or Hub id")
     _add_dataset_arguments(p)
     add_inference_arguments(p)
-    p.add_argument("--batch-size", type=_positive_int, default=16, help="frames per forward pass")
+    p.add_argument("--batch-size", type=positive_int, default=16, help="frames per forward pass")
     p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda, cuda:N, mps or xpu")
     p.add_argument(
         "--output", type=output_file(), default=None, help="also write the errors as JSON here (folders made)"
@@ -450,7 +454,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     _add_dataset_arguments(p, required=False)
     add_inference_arguments(p)
     p.add_argument("--output-dir", type=output_folder, required=True, help="where the measurements are kept")
-    p.add_argument("--eval-episodes", type=_positive_int, default=100, help="held-out tasks per object")
+    p.add_argument("--eval-episodes", type=positive_int, default=100, help="held-out tasks per object")
     p.add_argument(
         "--objects",
         nargs="+",
@@ -468,7 +472,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "(rope: line L V N random; ring: circle square moved random; lerobot-eval's --env.goal_shapes), "
         "to measure one kind of goal on many tasks; other tasks than the usual ones, so their own "
         "folders and summary_..._goal_shapes_<shapes>.json; the imitation error is then that of the "
-        "split's frames of those shapes",
+        "split's frames of those shapes (default: the paper's mix of shapes, the usual held-out tasks)",
     )
     p.add_argument(
         "--bead-colors",
@@ -482,7 +486,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         "have their own folders, imitation_..._hue_beads.json and summary_..._hue_beads.json",
     )
     p.add_argument(
-        "--eval-batch-size", type=_positive_int, default=2, help="envs lerobot-eval runs in parallel"
+        "--eval-batch-size", type=positive_int, default=2, help="envs lerobot-eval runs in parallel"
     )
     p.add_argument(
         "--no-imitation",
@@ -494,7 +498,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda, cuda:N, mps or xpu")
     p.add_argument(
         "--threads",
-        type=_positive_int,
+        type=positive_int,
         default=None,
         help=(
             "CPU threads for torch in each measurement (default: all cores for the imitation error, "
@@ -504,7 +508,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--jobs",
-        type=_positive_int,
+        type=positive_int,
         default=2,
         help="lerobot-eval runs at once, one object each, the CPU cores shared out evenly (1: one "
         "after the other with all cores; two side by side took 9.0 min against 12.1 for 100 tasks "

@@ -186,16 +186,16 @@ def frame_errors(
         oracle = batch["action"].numpy()
         inputs = preprocessor(dict(batch))
         predicted = policy.select_action(inputs).cpu().numpy()
-        height, width = batch[policy.config.image_key].shape[-2:]
+        height, width = batch[policy.config.image_key].shape[-2:]  # square: the grid of the images
         e_pick = imitation_error(
-            camera.table_to_pixel(predicted[:, :2]),
-            camera.table_to_pixel(oracle[:, :2]),
+            camera.table_to_pixel(predicted[:, :2], height),
+            camera.table_to_pixel(oracle[:, :2], height),
             height,
             width,
         )
         e_place = imitation_error(
-            camera.table_to_pixel(predicted[:, 2:]),
-            camera.table_to_pixel(oracle[:, 2:]),
+            camera.table_to_pixel(predicted[:, 2:], height),
+            camera.table_to_pixel(oracle[:, 2:], height),
             height,
             width,
         )

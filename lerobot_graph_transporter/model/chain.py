@@ -200,7 +200,6 @@ class ChainTransfer:
                 error = float(np.linalg.norm(c - np.roll(g, -k, axis=0), axis=1).mean())
                 if error < best - 1e-12:
                     best, self.goal, self.shift = error, chain, k / len(g)
-        self.alignment_error = best
 
     def fraction(self, point: np.ndarray) -> float:
         """Arc-length fraction of ``point``'s projection on the current chain."""
@@ -324,7 +323,6 @@ class HueTransfer:
                 error = float(np.linalg.norm(self._targets(here, sign, shift) - self.points, axis=1).mean())
                 if error < best - 1e-12:
                     best, self.sign, self.shift = error, sign, float(shift)
-        self.alignment_error = best
 
     def _targets(self, fractions: np.ndarray, sign: float, shift: float) -> np.ndarray:
         if self.closed:
@@ -335,10 +333,6 @@ class HueTransfer:
         if self.closed:
             apart = np.minimum(apart, 1.0 - apart)
         return self.goal_points[np.argsort(apart, axis=1, kind="stable")[:, :3]].mean(axis=1)
-
-    def fraction(self, point: np.ndarray) -> float:
-        """Place along the object (0 to 1) of the current image's pixel at ``point``."""
-        return float(hue_fractions(self.image, np.asarray(point, dtype=np.float64)[None], self.closed)[0])
 
     def targets(self, points: np.ndarray) -> np.ndarray:
         """Goal position of each of ``(N, 2)`` current-image points, from their pixels' colours."""
