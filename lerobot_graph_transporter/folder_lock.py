@@ -68,7 +68,10 @@ def _acquire(path: Path, folder: Path, wait_for: str | None) -> tuple[IO[str], b
         if not folder.exists():
             folder.mkdir(parents=True, exist_ok=True)
             made = True
-        handle = open(path, "a+")  # held open for the whole block
+        try:
+            handle = open(path, "a+")  # held open for the whole block
+        except FileNotFoundError:  # the folder, just removed by a holder that ended: make it again
+            continue
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

@@ -68,6 +68,25 @@ def test_a_waiter_on_a_lock_its_holder_removed_locks_the_new_file(tmp_path, monk
     assert not folder.exists()  # made by the first hold, empty at the end
 
 
+def test_a_folder_removed_just_before_its_lock_is_opened_is_made_again(tmp_path, monkeypatch):
+    """A holder that ended may remove the empty folder between a newcomer's look and its open."""
+    from lerobot_graph_transporter import folder_lock
+
+    folder, opened = tmp_path / "out", []
+    folder.mkdir()
+
+    def open_after_the_folder_went(path, mode):
+        if not opened:
+            folder.rmdir()
+        opened.append(path)
+        return open(path, mode)
+
+    monkeypatch.setattr(folder_lock, "open", open_after_the_folder_went, raising=False)
+    with hold_folder(folder, "evaluate"):
+        assert (folder / LOCK_FILE).read_text().startswith("graph-transporter evaluate")
+    assert len(opened) == 2 and not folder.exists()  # made again here, so removed again, empty
+
+
 def test_a_killed_holder_leaves_no_stale_lock(tmp_path):
     folder = tmp_path / "out"
     holder = subprocess.Popen(
