@@ -12,6 +12,8 @@ import textwrap
 from pathlib import Path
 
 from lerobot_graph_transporter.argument_types import (
+    check_device,
+    device_name,
     new_folder,
     output_file,
     output_folder,
@@ -257,6 +259,7 @@ def _add_pretrain_detector(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--mask-std", type=positive_float, default=d.mask_std, help="Gaussian std (policy's mask_std)"
     )
+    p.add_argument("--device", type=device_name, default="cpu", help="cpu, cuda, cuda:N, mps or xpu")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -264,6 +267,7 @@ def _cmd_pretrain_detector(args: argparse.Namespace) -> int:
     from lerobot_graph_transporter.keypoint_pretraining import DetectorTraining, pretrain_detector
 
     _check_repo_id(args.repo_id)
+    check_device(args.device)
     settings = DetectorTraining(
         steps=args.steps,
         batch_size=args.batch_size,
@@ -273,7 +277,9 @@ def _cmd_pretrain_detector(args: argparse.Namespace) -> int:
         width=args.width,
         mask_std=args.mask_std,
     )
-    report = pretrain_detector(args.root, args.repo_id, args.output, settings, progress=not args.no_progress)
+    report = pretrain_detector(
+        args.root, args.repo_id, args.output, settings, progress=not args.no_progress, device=args.device
+    )
     val = report["val"]
     print(
         f"wrote {args.output}: loss {report['final_loss']:.5f}, val bead coverage "

@@ -65,8 +65,8 @@ def load_frames(root: Path, repo_id: str, episodes: list[int], progress: bool = 
     return Frames(torch.stack(images), np.stack(states), same, same + 1)
 
 
-def _as_float(images: torch.Tensor) -> torch.Tensor:
-    return images.float() / 255.0
+def _as_float(images: torch.Tensor, device: torch.device | str = "cpu") -> torch.Tensor:
+    return images.to(device).float() / 255.0
 
 
 @torch.no_grad()
@@ -78,12 +78,13 @@ def detector_coverage(
     The default radius is one mask standard deviation in pixels (6.4 px at 128 px)."""
     was_training = detector.training
     detector.eval()
+    device = next(detector.parameters()).device
     height, width = frames.images.shape[-2:]
     radius = radius_px or detector.inv_std**-1 * height / 2
     covered, precise = [], []
     for start in range(0, len(frames.images), batch_size):
-        chunk = _as_float(frames.images[start : start + batch_size])
-        pixels = keypoints_to_pixels(detector.keypoints(chunk), height, width).numpy()
+        chunk = _as_float(frames.images[start : start + batch_size], device)
+        pixels = keypoints_to_pixels(detector.keypoints(chunk), height, width).cpu().numpy()
         for kp, state in zip(pixels, frames.states[start : start + batch_size], strict=True):
             beads, _, _ = unpack_environment_state(state)
             c, p = keypoint_coverage(kp, camera.table_to_pixel(beads, image_size=height), radius)
@@ -98,7 +99,7 @@ def save_detector(detector: KeypointDetector, path: Path) -> None:
     from safetensors.torch import save_file
 
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    save_file({k: v.contiguous() for k, v in detector.state_dict().items()}, str(path))
+    save_file({k: v.detach().cpu().contiguous() for k, v in detector.state_dict().items()}, str(path))
 
 
 def report_path(output: Path) -> Path:
@@ -134,10 +135,12 @@ def pretrain_detector(
     output: Path,
     settings: DetectorTraining = DetectorTraining(),
     progress: bool = True,
+    device: str = "cpu",
 ) -> dict:
     """Train a ``KeypointDetector`` on the train split; write ``output`` (.safetensors) and
     ``output`` + ``.json`` (settings, loss, coverage on the val split). Resumable: a partial
-    state is saved every ``checkpoint_every`` steps and picked up by the same call."""
+    state is saved every ``checkpoint_every`` steps and picked up by the same call (on any
+    ``device``: a run may go on on another)."""
     from tqdm.auto import tqdm
 
     root, output = Path(root), Path(output)
@@ -147,13 +150,13 @@ def pretrain_detector(
     if output.exists() and report_file.exists():  # done: the same run again reads its report
         return _finished_report(output, report_file, root, settings)
     torch.manual_seed(settings.seed)
-    detector = KeypointDetector(settings.num_keypoints, 3, settings.width, 1.0 / settings.mask_std)
+    detector = KeypointDetector(settings.num_keypoints, 3, settings.width, 1.0 / settings.mask_std).to(device)
     optimizer = torch.optim.Adam(detector.parameters(), lr=settings.lr)
     rng = np.random.default_rng(settings.seed)
     step, elapsed, loss_trace, running = 0, 0.0, [], None
     state_path = _state_path(output)
     if state_path.exists():
-        state = torch.load(state_path, weights_only=False)
+        state = torch.load(state_path, weights_only=False, map_location="cpu")
         if state["settings"] != asdict(settings):
             raise ValueError(
                 f"{state_path} was written with other settings {state['settings']}; delete it or "
@@ -172,8 +175,8 @@ def pretrain_detector(
     t0 = time.perf_counter()
     while step < settings.steps:
         pick = rng.integers(len(train.source), size=settings.batch_size)
-        source = _as_float(train.images[train.source[pick]])
-        target = _as_float(train.images[train.target[pick]])
+        source = _as_float(train.images[train.source[pick]], device)
+        target = _as_float(train.images[train.target[pick]], device)
         loss = detector.reconstruction_loss(source, target)
         optimizer.zero_grad()
         loss.backward()

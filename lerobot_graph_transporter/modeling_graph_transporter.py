@@ -279,19 +279,16 @@ class GraphTransporterPolicy(PreTrainedPolicy):
 
         from lerobot_graph_transporter.hub import check_local_checkpoint
 
-        check_local_checkpoint(pretrained_name_or_path, needs_config=kwargs.get("config") is None)
+        if kwargs.get("config") is None:  # LeRobot's base-class load leaves a temp file behind
+            loading = {k: v for k, v in kwargs.items() if k not in ("config", "strict")}
+            kwargs["config"] = load_config(pretrained_name_or_path, **loading)
+        else:
+            check_local_checkpoint(pretrained_name_or_path, needs_config=False)
         token = _LOADING_CHECKPOINT.set(True)
         try:
-            if kwargs.get("config") is None:  # LeRobot's base-class load leaves a temp file behind
-                loading = {k: v for k, v in kwargs.items() if k not in ("config", "strict")}
-                kwargs["config"] = GraphTransporterConfig.from_pretrained(pretrained_name_or_path, **loading)
             return super().from_pretrained(pretrained_name_or_path, *args, **kwargs)
-        except LocalEntryNotFoundError as e:  # huggingface_hub's says neither which repo nor why
-            raise FileNotFoundError(
-                f"{pretrained_name_or_path} is no local checkpoint folder, and the Hugging Face cache "
-                "does not hold it while downloads are off (HF_HUB_OFFLINE=1, or no network): fetch it "
-                f"once online (`hf download {pretrained_name_or_path}`) or give its folder"
-            ) from e
+        except LocalEntryNotFoundError as e:
+            raise _not_in_the_cache(pretrained_name_or_path) from e
         finally:
             _LOADING_CHECKPOINT.reset(token)
 
@@ -554,3 +551,27 @@ class GraphTransporterPolicy(PreTrainedPolicy):
 
 def _argmax_error(logits: Tensor, target_rc: Tensor) -> float:
     return (argmax_rc(logits) - target_rc).float().norm(dim=-1).mean().item()
+
+
+def load_config(pretrained_name_or_path: str | Path, **loading: Any) -> GraphTransporterConfig:
+    """A checkpoint's config (a folder or a Hub id), with the errors that say what is wrong with a
+    local checkpoint or an id the offline cache lacks; to change before the weights load (their
+    device: ``from_pretrained(path, config=...)``)."""
+    from huggingface_hub.errors import LocalEntryNotFoundError
+
+    from lerobot_graph_transporter.hub import check_local_checkpoint
+
+    check_local_checkpoint(pretrained_name_or_path)
+    try:
+        return GraphTransporterConfig.from_pretrained(pretrained_name_or_path, **loading)
+    except LocalEntryNotFoundError as e:
+        raise _not_in_the_cache(pretrained_name_or_path) from e
+
+
+def _not_in_the_cache(name: str | Path) -> FileNotFoundError:
+    """huggingface_hub's error says neither which repo nor why."""
+    return FileNotFoundError(
+        f"{name} is no local checkpoint folder, and the Hugging Face cache does not hold it while "
+        f"downloads are off (HF_HUB_OFFLINE=1, or no network): fetch it once online (`hf download "
+        f"{name}`) or give its folder"
+    )

@@ -124,6 +124,11 @@ def test_commands_refuse_an_unwritable_output_and_an_absent_device_before_any_wo
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     assert cli.main([*imitation, "--device=cuda"]) == 2
     assert "CUDA is not available" in capsys.readouterr().err and measured == []
+    monkeypatch.setattr(
+        "lerobot_graph_transporter.keypoint_pretraining.pretrain_detector", lambda *a, **k: measured.append(a)
+    )
+    assert cli.main(["pretrain-detector", f"--output={tmp_path / 'd.safetensors'}", "--device=cuda"]) == 2
+    assert "CUDA is not available" in capsys.readouterr().err and measured == []
 
 
 def test_an_os_error_mid_command_is_one_line_naming_the_file(monkeypatch, capsys):

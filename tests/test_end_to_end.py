@@ -240,6 +240,8 @@ def test_resume_continues_a_run(trained, tiny_dataset):
         num_workers=0,
     )
     assert lerobot_runs.trained_steps(copy) == 4
+    command = (copy.parent / "resumed.log").read_text().splitlines()[0]
+    assert "--resume=true" in command and "--policy.device=cpu" in command  # this run's device
 
 
 def _tiny_run(tiny_dataset, **overrides) -> dict:

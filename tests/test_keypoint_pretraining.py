@@ -165,6 +165,8 @@ def test_command_line_prints_the_flags_to_train_with(tmp_path, tiny_dataset, cap
             "2",
             "--width",
             "8",
+            "--device",
+            "cpu",
             "--no-progress",
         ]
     )

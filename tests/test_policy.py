@@ -658,6 +658,25 @@ def test_loading_a_checkpoint_reads_lerobots_config_and_leaves_no_temp_file(tmp_
     assert len(list(temp.iterdir())) == 1  # the check sees a leak: LeRobot's loader leaves one
 
 
+def test_a_checkpoint_loads_onto_the_device_asked_not_its_training_one(trained, tmp_path, monkeypatch):
+    """Trained on cuda:1, loaded where that GPU is absent: LeRobot's config check passes any CUDA
+    device while one GPU exists (faked here), so the weights must never be sent there."""
+    import json
+    import shutil
+
+    import lerobot.configs.policies
+
+    from lerobot_graph_transporter.evaluation.imitation import load_policy
+
+    shutil.copytree(trained / "checkpoints" / "last" / "pretrained_model", tmp_path / "ckpt")
+    config_file = tmp_path / "ckpt" / "config.json"
+    config_file.write_text(json.dumps({**json.loads(config_file.read_text()), "device": "cuda:1"}))
+    monkeypatch.setattr(lerobot.configs.policies, "is_torch_device_available", lambda device: True)
+    policy, preprocessor, _ = load_policy(tmp_path / "ckpt", device="cpu")
+    assert policy.config.device == "cpu"
+    assert {p.device.type for p in policy.parameters()} == {"cpu"}
+
+
 @pytest.mark.parametrize("name", ["graph_transporter", "graph_transporter_pretrained_detector", "baseline"])
 def test_ready_configs_hold_valid_policy_settings(name):
     import json

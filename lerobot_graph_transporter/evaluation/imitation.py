@@ -27,10 +27,13 @@ def load_policy(path: str | Path, device: str = "cpu", overrides: InferenceOverr
     ``overrides`` in place of the checkpoint's own settings."""
     from lerobot.policies.factory import make_pre_post_processors
 
-    from lerobot_graph_transporter.modeling_graph_transporter import GraphTransporterPolicy
+    from lerobot_graph_transporter.modeling_graph_transporter import GraphTransporterPolicy, load_config
 
-    policy = GraphTransporterPolicy.from_pretrained(str(path))
-    policy.config.device = device
+    # Loaded straight onto ``device``, not the one saved in the checkpoint: a run trained on
+    # cuda:1 loads on a one-GPU or CPU machine without touching that GPU.
+    config = load_config(str(path))
+    config.device = device
+    policy = GraphTransporterPolicy.from_pretrained(str(path), config=config)
     (overrides or InferenceOverrides()).apply(policy.config)
     policy.to(device).eval()
     preprocessor, postprocessor = make_pre_post_processors(

@@ -189,6 +189,7 @@ def train(
             f"--config_path={cfg}",
             "--resume=true",
             f"--steps={steps}",
+            f"--policy.device={device}",  # this run's, not the one the interrupted run was given
         ]
     else:
         if train_dir.exists():  # started but never checkpointed: start over

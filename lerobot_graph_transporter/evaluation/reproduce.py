@@ -330,6 +330,7 @@ def _reproduce(
                 detector_file,
                 DetectorTraining(steps=preset.detector_steps, seed=preset.seed),
                 progress=progress,
+                device=device,
             )
         model_args["graph_transporter"] += detector_report["policy_flags"]
     together = f", {min(preset.train_jobs, len(models))} at a time" if preset.train_jobs > 1 else ""
