@@ -1,7 +1,7 @@
 """``graph-transporter``: the project's command line (generate, episodes, merge,
-pretrain-detector, export-detector, imitation, evaluate, compare, reproduce, demo). Training and evaluation go
-through LeRobot's own ``lerobot-train`` and ``lerobot-eval``; these commands prepare data for
-them and gather their results."""
+pretrain-detector, export-detector, imitation, evaluate, compare, reproduce, demo). Training and
+evaluation go through LeRobot's own ``lerobot-train`` and ``lerobot-eval``; these commands prepare
+data for them and gather their results."""
 
 from __future__ import annotations
 
