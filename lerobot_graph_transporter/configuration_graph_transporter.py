@@ -395,11 +395,13 @@ class GraphTransporterConfig(PreTrainedConfig):
         this policy is decoded from memory instead, into the same config (tested equal), and so is
         a Hub id's config.json once huggingface_hub has it (downloaded or cached); other policies'
         checkpoints, CLI overrides and every error go through LeRobot's loader."""
-        config_file = Path(str(pretrained_name_or_path)).expanduser() / CONFIG_NAME
-        if not kwargs.get("cli_overrides") and not config_file.is_file():
-            config_file = _hub_config_file(str(pretrained_name_or_path), kwargs) or config_file
-        if kwargs.get("cli_overrides") or not config_file.is_file():
+        if kwargs.get("cli_overrides"):
             return super().from_pretrained(pretrained_name_or_path, **kwargs)
+        config_file = Path(str(pretrained_name_or_path)).expanduser() / CONFIG_NAME
+        if not config_file.is_file():
+            config_file = _hub_config_file(str(pretrained_name_or_path), kwargs)
+            if config_file is None:
+                return super().from_pretrained(pretrained_name_or_path, **kwargs)
         fields = json.loads(config_file.read_text())
         if fields.get("type") != PreTrainedConfig.get_choice_name(cls):  # LeRobot resolves others
             return super().from_pretrained(pretrained_name_or_path, **kwargs)
