@@ -398,14 +398,15 @@ def test_shards_merge_with_lerobots_aggregation(tmp_path, tiny_plan, tiny_datase
     generate(
         n_goals,
         TINY_REPO_ID,
-        replace(tiny_plan, objects=("rope",), goal_shapes=("N",), seed=9),
+        replace(tiny_plan, tasks_per_object=4, objects=("rope",), goal_shapes=("N",), seed=9),
         workers=1,
-        task_range="0:1",
+        task_range="3:4",  # starts after, ends inside, the other inputs' tasks 0 to 6
         progress=False,
     )
     again = tmp_path / "merged_again"
     merge([merged, n_goals], again, "test/merged_again")
     sidecar = load_sidecar(again)
+    assert sidecar["task_range"] == [0, 6]
     assert [s["root"] for s in sidecar["sources"]] == [str(a), str(b), str(n_goals)]
     inputs = [load_sidecar(p) for p in (a, b, n_goals)]
     originals = [e for c in inputs for e in c["episodes"]]

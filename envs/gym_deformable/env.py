@@ -142,7 +142,6 @@ class DeformableEnv(gym.Env):
         self.goal_heights = np.zeros((self.image_size, self.image_size), np.float32)
         self.task_plan: TaskPlan | None = None
         self.n_actions = 0
-        self._last_info: dict[str, Any] = {}
 
     # --- world --------------------------------------------------------------------------------
     def _build_world(self) -> None:
@@ -307,8 +306,7 @@ class DeformableEnv(gym.Env):
         else:
             self._place(initial)
         self.n_actions = 0
-        self._last_info = self._info(True, False)
-        return self._obs(), dict(self._last_info)
+        return self._obs(), self._info(True, False)
 
     def step(self, action: np.ndarray) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
         """Execute one pick-and-place ``[pick_x, pick_y, place_x, place_y]`` (metres)."""
@@ -325,7 +323,6 @@ class DeformableEnv(gym.Env):
         self.n_actions += 1
         info = self._info(result.pick_succeeded, action_clipped)
         info["reachable"] = bool(result.reachable)
-        self._last_info = info
         reward = -1.0  # a cost per action: an episode's return is minus the actions it used
         return self._obs(), reward, info["is_success"], False, info
 
