@@ -31,6 +31,15 @@ def pytest_configure(config) -> None:
         torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
 
 
+def pytest_collection_modifyitems(items) -> None:
+    """``slow``: the end-to-end module (``lerobot-train`` and ``lerobot-eval`` subprocesses) and
+    every test that needs the tiny checkpoint, which a ``lerobot-train`` subprocess builds, so
+    that ``-m "not slow"`` is a quick loop over the rest."""
+    for item in items:
+        if item.path.name == "test_end_to_end.py" or "trained" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.slow)
+
+
 def built_once(tmp_path_factory, name: str, build: Callable[[Path], None]) -> Path:
     """A session fixture's folder, built by one pytest-xdist worker for all of them (each would
     otherwise generate and train its own): the first to come builds it under a lock in the folder

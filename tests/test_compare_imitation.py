@@ -146,3 +146,35 @@ def test_bad_runs_and_settings_are_refused_with_a_reason(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main([*flags, f"a={tmp_path}", f"b={tmp_path}", "--resamples=0"])
     assert "--resamples must be >= 1" in capsys.readouterr().err
+
+
+def test_frame_errors_measure_each_point_against_the_oracles_own(tiny_dataset, monkeypatch):
+    """A stand-in policy that picks where the oracle places and places where it picks: each
+    frame's e_pick and e_place are then the pick-to-place distance over the image diagonal,
+    worked out here in metres (0.48 m over 128 px) rather than through the metric's code."""
+    from types import SimpleNamespace
+
+    import torch
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_graph_transporter.demonstrations.generate import episodes_of
+    from lerobot_graph_transporter.evaluation import imitation
+
+    class Swapped:
+        config = SimpleNamespace(image_key="observation.images.top")
+
+        def select_action(self, batch):
+            return torch.cat([batch["action"][:, 2:], batch["action"][:, :2]], dim=1)
+
+    monkeypatch.setattr(imitation, "load_policy", lambda *a, **k: (Swapped(), lambda b: b, None))
+    frames = imitation.frame_errors("no checkpoint", tiny_dataset, TINY_REPO_ID, "test", progress=False)
+    test = episodes_of(tiny_dataset, "test")
+    rows = LeRobotDataset(TINY_REPO_ID, root=tiny_dataset, episodes=test).hf_dataset
+    actions = np.stack([np.asarray(a, dtype=np.float64) for a in rows["action"]])
+    expected = np.linalg.norm(actions[:, :2] - actions[:, 2:], axis=1) / (0.48 / 128) / np.hypot(128, 128)
+    episode = np.asarray([int(e) for e in rows["episode_index"]])
+    assert sum(len(f["pick"]) for f in frames.values()) == len(expected) and expected.min() > 0.01
+    for f in frames.values():
+        mine = expected[np.isin(episode, f["episode"])]  # the object's frames, in the dataset's order
+        assert f["pick"] == pytest.approx(mine.tolist(), abs=1e-6)
+        assert f["place"] == pytest.approx(mine.tolist(), abs=1e-6)

@@ -122,6 +122,7 @@ def test_episodes_command_refuses_an_empty_selection(tiny_dataset, tmp_path, cap
 
 def test_replay_reproduces_recorded_images(tiny_dataset):
     from gym_deformable.env import DeformableEnv
+    from gym_deformable.state import pack_environment_state
 
     ds = _load(tiny_dataset)
     episode = load_sidecar(tiny_dataset)["episodes"][1]
@@ -132,6 +133,10 @@ def test_replay_reproduces_recorded_images(tiny_dataset):
     for i in range(start, stop):
         recorded = (ds[i]["observation.images.top"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
         assert np.array_equal(obs["pixels"]["top"], recorded), f"frame {i - start} differs"
+        # the state recorded with a frame is the one its image shows, goal beside it
+        state = ds[i]["observation.environment_state"].numpy()
+        assert np.allclose(state, obs["environment_state"], atol=1e-6), f"frame {i - start}'s state"
+        assert np.allclose(state, pack_environment_state(env.chain.xy(), env.goal_xy, env.is_ring), atol=1e-6)
         obs, _, _, _, info = env.step(ds[i]["action"].numpy())
     assert info["is_success"]
     env.close()

@@ -229,6 +229,26 @@ def test_oracle_reduces_distance(rope_env: DeformableEnv, ring_env: DeformableEn
         assert info["pick_succeeded"]
 
 
+@pytest.mark.parametrize("offset_cm", [1.3, 2.0])
+def test_success_is_the_papers_threshold_and_ends_the_episode(rope_env: DeformableEnv, offset_cm) -> None:
+    """A rope laid beside its straight goal, 1.3 or 2.0 cm off (the threshold: 1.644 cm), then
+    an action that picks the empty table: success, and termination, exactly on the near side."""
+    from gym_deformable import oracle
+
+    goal = rope_template("line") + np.array([0.40, 0.0])  # along y, through the table's centre
+    initial = goal + np.array([offset_cm / 100, 0.0])
+    _, info = rope_env.reset(seed=0, options={"initial_xy": initial, "goal_xy": goal})
+    assert info["distance"] == pytest.approx(offset_cm / 100, abs=2e-3)
+    near = offset_cm < 1.644
+    assert info["is_success"] is near
+    corner = np.array([WORKSPACE_BOUNDS[0, 0] + 0.02, WORKSPACE_BOUNDS[1, 0] + 0.02])
+    obs, _, terminated, truncated, info = rope_env.step(np.concatenate([corner, corner + 0.03]))
+    assert not info["pick_succeeded"] and info["distance"] == pytest.approx(offset_cm / 100, abs=2e-3)
+    assert info["is_success"] is near and terminated is near and not truncated
+    current, goal_xy, _ = unpack_environment_state(obs["environment_state"])
+    assert oracle.is_success(current, goal_xy, is_ring=False) is near  # the env's test is the oracle's
+
+
 def test_render_matches_observation(rope_env: DeformableEnv) -> None:
     obs, _ = rope_env.reset(seed=4)
     frame = rope_env.render()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 import torch
 from conftest import TINY_REPO_ID
@@ -12,6 +13,7 @@ from safetensors.torch import load_file
 from lerobot_graph_transporter import keypoint_pretraining as kpt
 from lerobot_graph_transporter.demonstrations.generate import SIDECAR
 from lerobot_graph_transporter.keypoint_pretraining import DetectorTraining, pretrain_detector
+from lerobot_graph_transporter.model.keypoints import pixels_to_keypoints
 
 SMALL = dict(steps=4, batch_size=2, width=8, checkpoint_every=2)
 
@@ -177,3 +179,52 @@ def test_command_line_prints_the_flags_to_train_with(tmp_path, tiny_dataset, cap
         main(["pretrain-detector", "--root", str(tiny_dataset), "--output", str(out), "--steps", "0"])
     assert refused.value.code == 2
     assert "argument --steps: must be >= 1, got 0" in capsys.readouterr().err
+
+
+class _Placed(torch.nn.Module):
+    """A detector stand-in whose keypoints for frame i are ``pixels[i]`` (row, col)."""
+
+    inv_std = 10.0
+
+    def __init__(self, pixels: list[list[tuple[float, float]]], size: int) -> None:
+        super().__init__()
+        self.anchor = torch.nn.Parameter(torch.zeros(1))  # for the device the coverage reads
+        self.seen = 0
+        self.kp = pixels_to_keypoints(torch.tensor(pixels, dtype=torch.float32), size, size)
+
+    def keypoints(self, images):
+        out = self.kp[self.seen : self.seen + len(images)]
+        self.seen += len(images)
+        return out
+
+
+def test_coverage_counts_beads_and_keypoints_within_one_mask_deviation():
+    """Two 128 px frames, four beads each, placed by hand; the default radius is 6.4 px (0.1 of
+    the half-width), so a bead 5 px from a keypoint is covered and one 8 px away is not."""
+    from gym_deformable import camera
+    from gym_deformable.state import pack_environment_state
+
+    beads = np.array([(20.5, 20.5), (20.5, 25.5), (60.5, 60.5), (100.5, 100.5)])
+    keypoints = [
+        [(20.5, 20.5), (100.5, 106.5)],  # beads 0, 1 (5 px) and 3 (6 px): 3 of 4; both on a bead
+        [(60.5, 60.5), (20.5, 33.5)],  # bead 2, and 8 px from bead 1: 1 of 4; one of two
+    ]
+    xy = camera.pixel_to_table(beads, image_size=128)
+    state = pack_environment_state(xy, xy, is_ring=False)
+    frames = kpt.Frames(torch.zeros(2, 3, 128, 128, dtype=torch.uint8), np.stack([state, state]), None, None)
+    got = kpt.detector_coverage(_Placed(keypoints, 128), frames, batch_size=1)
+    assert got == pytest.approx({"bead_coverage": (3 / 4 + 1 / 4) / 2, "keypoint_precision": (1 + 1 / 2) / 2})
+
+
+def test_frames_pair_each_frame_with_the_next_of_its_own_episode(tiny_dataset):
+    from lerobot_graph_transporter.demonstrations.generate import load_sidecar
+
+    episodes = [e["episode_index"] for e in load_sidecar(tiny_dataset)["episodes"]][:3]
+    frames = kpt.load_frames(tiny_dataset, TINY_REPO_ID, episodes, progress=False)
+    lengths = [e["n_actions"] for e in load_sidecar(tiny_dataset)["episodes"]][:3]
+    assert len(frames.images) == sum(lengths)
+    # every frame but each episode's last is a source; its target the frame after it
+    starts = np.cumsum([0, *lengths[:-1]])
+    expected = [int(s) + i for s, n in zip(starts, lengths, strict=True) for i in range(n - 1)]
+    assert frames.source.tolist() == expected and frames.target.tolist() == [i + 1 for i in expected]
+    assert not torch.equal(frames.images[frames.source[0]], frames.images[frames.target[0]])

@@ -73,6 +73,23 @@ def test_gcn_shape_and_range():
     assert (h > 0).all() and (h < 1).all()  # sigmoid
 
 
+def test_gcn_layer_is_the_papers_normalised_neighbour_sum():
+    """Three vertices on a line at x = 0, 1, 3, each joined to its nearest other: the path
+    0-1-2 with self loops, degrees 2, 3, 2. One layer reading x alone gives
+    sigmoid(sum_j x_j / sqrt(d_i d_j)) over i's neighbours j, worked out by hand."""
+    gcn = GCN(2, hidden=1, num_layers=1, k_neighbors=1)
+    with torch.no_grad():
+        gcn.layers[0].weight.copy_(torch.tensor([[1.0, 0.0]]))
+        gcn.layers[0].bias.zero_()
+    points = torch.tensor([[[0.0, 0.5], [1.0, 0.5], [3.0, 0.5]]])
+    r6 = math.sqrt(6)
+    by_hand = torch.tensor([0 / 2 + 1 / r6, 0 / r6 + 1 / 3 + 3 / r6, 1 / r6 + 3 / 2])
+    assert torch.allclose(gcn(points)[0, :, 0], torch.sigmoid(by_hand))
+    # another graph, another encoding: vertex 0 joined to 2 as well
+    ring = torch.ones(1, 3, 3)
+    assert torch.allclose(gcn(points, ring)[0, :, 0], torch.sigmoid(torch.full((3,), 4 / 3)))
+
+
 def test_gcn_explicit_adjacency_matches_default():
     torch.manual_seed(0)
     gcn = GCN(2, 8)

@@ -1,5 +1,7 @@
 """Tests for the Kulkarni-style keypoint detector and Gaussian maps."""
 
+import math
+
 import pytest
 import torch
 
@@ -69,6 +71,49 @@ def test_gaussian_mask_sum_clamped():
     assert mask.max().item() <= 1.0
     assert mask.min().item() >= 0.0
     assert mask[0, 0, 0].item() < 1e-6  # far from every keypoint
+
+
+def test_gaussian_mask_adds_overlapping_keypoints_before_clamping():
+    """Two keypoints 0.2 either side of a pixel centre (two standard deviations at inv_std 10):
+    there each gives exp(-2), the mask their sum; 0.1 either side, the sum passes 1 and is cut."""
+    centre = 1 / 64  # the centre of pixel 32 of 64 in [-1, 1]
+    for half_gap, expected in ((0.2, 2 * math.exp(-2)), (0.1, 1.0)):
+        kp = torch.tensor([[[centre - half_gap, centre], [centre + half_gap, centre]]])
+        mask = gaussian_mask(kp, 64, 64, 10.0)
+        assert mask[0, 32, 32].item() == pytest.approx(expected, rel=1e-5)
+
+
+class _PeakAt(torch.nn.Module):
+    """A keypointer whose one keypoint sits on a given pixel of each frame, source then target."""
+
+    def __init__(self, pixels: list[tuple[int, int]], size: int) -> None:
+        super().__init__()
+        self.pixels, self.size = pixels, size
+
+    def forward(self, images):
+        logits = torch.zeros(images.shape[0], 1, self.size, self.size)
+        for i, (r, c) in enumerate(self.pixels):
+            logits[i, 0, r, c] = 1e4
+        return logits
+
+
+def test_feature_transport_swaps_in_the_targets_features_around_both_frames_keypoints():
+    """Encoder and decoder made identities: the reconstruction is the source's features, zero
+    around the source's keypoint, the target's around the target's (Kulkarni's transport)."""
+    torch.manual_seed(0)
+    det = KeypointDetector(num_keypoints=1, width=8)
+    det.encoder, det.decoder = torch.nn.Identity(), torch.nn.Identity()
+    det.keypointer = _PeakAt([(4, 4), (11, 12)], 16)
+    source, target = torch.rand(1, 3, 16, 16), torch.rand(1, 3, 16, 16)
+    out = det(source, target)
+    assert torch.allclose(out[..., 11, 12], target[..., 11, 12], atol=1e-5)  # the target's keypoint
+    assert out[..., 4, 4].abs().max() < 1e-5  # the source's keypoint: its features taken out
+    assert torch.allclose(out[..., 0, 15], source[..., 0, 15], atol=1e-5)  # far from both
+    # in between, the two masks' blend
+    h_s = gaussian_mask(pixels_to_keypoints(torch.tensor([[[4.5, 4.5]]]), 16, 16), 16, 16, 10.0)
+    h_t = gaussian_mask(pixels_to_keypoints(torch.tensor([[[11.5, 12.5]]]), 16, 16), 16, 16, 10.0)
+    blend = (1 - h_s) * (1 - h_t) * source + h_t * target
+    assert torch.allclose(out, blend, atol=1e-5)
 
 
 @pytest.mark.parametrize("size", [64, 128])

@@ -177,6 +177,12 @@ def test_paired_error_difference_tests_episodes_not_frames():
     better = paired_error_difference(b - 0.01, b, episodes, resamples=2000)
     assert better["difference"] == pytest.approx(-0.01)
     assert better["ci95_high"] < 0 and better["p_value"] < 0.01
+    # no sign flip of 20 episodes reaches it: the permutation p-value's floor, 1 / (resamples + 1)
+    assert better["p_value"] == pytest.approx(1 / 2001)
+    # episodes of unequal length: the difference is over frames (as the imitation error is),
+    # not a mean of episode means (1 / 4, not 1 / 2)
+    uneven = paired_error_difference([1.0, 0, 0, 0], [0.0] * 4, [0, 1, 1, 1], resamples=100)
+    assert uneven["difference"] == pytest.approx(0.25) and uneven["n_groups"] == 2
     assert better["mean_a"] == pytest.approx(b.mean() - 0.01) and better["mean_b"] == pytest.approx(b.mean())
     # the same mean difference from one episode alone: its 5 frames are one unit, so no evidence
     lucky = b.copy()
@@ -226,12 +232,15 @@ def test_results_writer(tmp_path):
     assert set(data) == {"graph_transporter", "baseline"}
     rope = data["graph_transporter"]["rope"]
     assert {"e_pick", "e_place", "success_rate", "n_tasks"} <= set(rope)
-    assert rope["success_ci95"][0] < 0.9 < rope["success_ci95"][1]
+    # Wilson's 95 % interval of 9 of 10, worked out by hand: (0.9 + z^2/20 -+ z sqrt(0.009 +
+    # z^2/400)) / (1 + z^2/10), z = 1.96
+    assert rope["success_ci95"] == pytest.approx([0.59585, 0.98212], abs=1e-5)
     assert data["baseline"]["rope"]["success_rate"] is None
     md = md_path.read_text()
     assert "| Graph-Transporter | paper | 0.045 | 0.031 | 0.068 | 0.020 |" in md
     assert "| Graph-Transporter | ours | 0.020 | 0.010 | 0.030 | 0.020 |" in md
-    assert "90 %" in md and "73 %" in md
+    assert "| Graph-Transporter | rope | 73 % | 90 % | 60-98 % | 10 | 7.5 |" in md
+    assert "| Graph-Transporter | ring | 68 % | 50 % | 24-76 % | 10 | 12.0 |" in md
     assert "graph-transporter reproduce" in results_markdown(
         _fake_results(), {"command": "graph-transporter reproduce"}
     )
@@ -444,6 +453,8 @@ def test_keypoint_coverage_on_hand_made_points():
     coverage, precision = keypoint_coverage(on_two, beads, radius=2.0)
     assert coverage == pytest.approx(0.5) and precision == pytest.approx(2 / 3)
     assert keypoint_coverage(beads, beads, radius=0.1) == (1.0, 1.0)
+    # "within the radius" takes it in: a keypoint exactly 2 px from bead 1 covers it
+    assert keypoint_coverage(np.array([[0.0, 12.0]]), beads, radius=2.0) == (0.25, 1.0)
     with pytest.raises(ValueError):
         keypoint_coverage(beads[:, :1], beads, radius=1.0)
     with pytest.raises(ValueError):

@@ -246,6 +246,23 @@ def test_forward_and_select_action_shapes(n, use_graph):
     assert torch.all(action[:, 1::2] >= lo[1]) and torch.all(action[:, 1::2] <= hi[1])
 
 
+def test_keypoint_loss_is_weighted_and_left_out_where_the_next_frame_is_padding():
+    """A detector learned with the policy: its loss joins the pick and place losses at
+    ``keypoint_loss_weight``, measured on the samples whose next frame is real (sample 0's is
+    padding here); with none real it is zero."""
+    torch.manual_seed(0)
+    policy = GraphTransporterPolicy(small_config(keypoint_loss_weight=0.5, se2_augmentation=False))
+    batch = _batch(3, two_steps=True)
+    loss, info = policy.forward(batch)
+    assert loss.item() == pytest.approx(info["pick_loss"] + info["place_loss"] + 0.5 * info["keypoint_loss"])
+    top = batch["observation.images.top"]
+    with torch.no_grad():
+        real = policy.detector.reconstruction_loss(top[1:, 0].contiguous(), top[1:, 1].contiguous())
+    assert info["keypoint_loss"] == pytest.approx(real.item(), rel=1e-5)
+    batch["observation.images.top_is_pad"][:, 1] = True
+    assert policy.forward(batch)[1]["keypoint_loss"] == 0.0
+
+
 def test_pick_relative_graph_policy_trains_and_round_trips(tmp_path):
     torch.manual_seed(0)
     policy = GraphTransporterPolicy(small_config(pick_relative_graph=True, knn=3))
@@ -589,6 +606,15 @@ def test_overfits_a_handful_of_frames(tiny_dataset):
     assert before["pick_px_error"] > 5, before  # there was something to learn
     assert info["pick_px_error"] <= 1.0, info
     assert info["place_px_error"] <= 1.0, info
+    # what the fitted model does: the oracle's own pick and place, each on its pixel
+    policy.eval()
+    policy.reset()
+    with torch.no_grad():
+        acted = policy.select_action(batch)
+    for points in (slice(0, 2), slice(2, 4)):
+        mine = table_to_pixel_index(acted[:, points], SIZE, SIZE)
+        oracle = table_to_pixel_index(batch["action"][:, points], SIZE, SIZE)
+        assert (mine - oracle).abs().max() <= 1, (points, mine, oracle)
 
 
 def test_se2_augmentation_moves_labels_with_the_beads_and_only_in_training(tiny_dataset):
