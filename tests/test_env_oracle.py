@@ -19,6 +19,7 @@ from gym_deformable.tasks import (
     place_randomly,
     ring_template,
     rope_template,
+    sample_task,
 )
 
 
@@ -87,3 +88,41 @@ def test_templates_are_spaced_at_rest_length() -> None:
     line = rope_template("line")
     for shape in ("L", "V", "N"):
         assert configuration_distance(rope_template(shape), line, False) > 0.02
+
+
+def _arm_angle(template: np.ndarray) -> float:
+    first, last = template[0] - template[1], template[-1] - template[-2]
+    return float(np.degrees(np.arccos(first @ last / np.linalg.norm(first) / np.linalg.norm(last))))
+
+
+def test_goal_templates_have_their_corners():
+    assert _arm_angle(rope_template("V")) == pytest.approx(60.0)
+    assert _arm_angle(rope_template("L")) == pytest.approx(90.0)
+    assert _arm_angle(rope_template("line")) == pytest.approx(180.0)
+
+
+def test_task_draws_rotate_crumple_and_move_as_documented():
+    """300 rope and 300 ring draws: goals turned by multiples of pi / 16 (all 16 line
+    directions seen) inside the workspace's margin; random goals perturbed 1 to 3 times, the
+    others not; starts crumpled 6 to 16 times, a moved ring's half that and moved 4 to 8 cm."""
+    rng = np.random.default_rng(0)
+    directions, goal_moves, moved_offsets = set(), set(), []
+    for is_ring in (False, True):
+        for _ in range(300):
+            plan = sample_task(rng, is_ring)
+            assert inside_workspace(plan.goal_template, margin=0.04 - 1e-9)
+            if plan.shape == "line":
+                d = plan.goal_template[-1] - plan.goal_template[0]
+                k = np.arctan2(d[1], d[0]) % np.pi / (np.pi / 16)
+                assert k == pytest.approx(round(k), abs=1e-6)
+                directions.add(round(k) % 16)
+            assert (plan.goal_perturbations > 0) is (plan.shape == "random")
+            if plan.shape == "random":
+                goal_moves.add(plan.goal_perturbations)
+            if plan.shape == "moved":
+                assert 3 <= plan.n_perturbations <= 8
+                moved_offsets.append(np.linalg.norm(plan.start_offset))
+            else:
+                assert 6 <= plan.n_perturbations <= 16 and not plan.start_offset.any()
+    assert directions == set(range(16)) and goal_moves == {1, 2, 3}
+    assert moved_offsets and 0.04 <= min(moved_offsets) and max(moved_offsets) <= 0.08

@@ -18,6 +18,7 @@ from lerobot_graph_transporter.model.chain import (
     chain_place,
     displacement_map,
     object_points,
+    resample_chain,
 )
 
 CENTRE = camera.WORKSPACE_BOUNDS.mean(axis=1)
@@ -336,3 +337,13 @@ def test_the_controller_reads_marked_beads_by_hue_and_solves_a_task_with_them(tm
     payload = json.loads(out.read_text())
     assert payload["bead_colors"] == "hue" and payload["chain_links"] == "hue"
     assert payload["ring"]["n_tasks"] == 1
+
+
+def test_resampling_spaces_points_evenly_by_arc_length_open_or_closed():
+    """A 2 x 2 square: closed, 4 samples are its 4 corners (the start is not repeated at the
+    end); open, the path 0-1-2-3 (length 6) sampled at 0, 2, 4 and 6 gives the corners too."""
+    square = np.array([[0.0, 0.0], [0.0, 2.0], [2.0, 2.0], [2.0, 0.0]])
+    assert np.allclose(resample_chain(square, closed=True, samples=4), square)
+    expected = [[0.0, 0.0], [0.0, 2.0], [2.0, 2.0], [2.0, 0.0]]
+    assert np.allclose(resample_chain(square, closed=False, samples=4), expected)
+    assert np.allclose(resample_chain(square, closed=True, samples=8)[1::2], [[0, 1], [1, 2], [2, 1], [1, 0]])

@@ -40,3 +40,19 @@ def test_train_eval_same_at_batch_one():
 def test_parameter_budget():
     net = FCN(6, 1, width=32, depth=3)
     assert sum(p.numel() for p in net.parameters()) < 650_000
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_pixels_change_shows_at_that_pixel(seed):
+    """The skip connections carry full-resolution detail: a change of one input pixel moves the
+    output most within 2 px of it (through the bottleneck alone it would land anywhere in its
+    8 x 8 cell's blur)."""
+    torch.manual_seed(seed)
+    net = FCN(6, 1, width=8, depth=3).eval()
+    x = torch.rand(1, 6, 64, 64)
+    poked = x.clone()
+    poked[0, :, 17, 41] += 1.0
+    with torch.no_grad():
+        change = (net(poked) - net(x)).abs()[0, 0]
+    row, col = divmod(int(change.argmax()), 64)
+    assert max(abs(row - 17), abs(col - 41)) <= 2, (row, col)

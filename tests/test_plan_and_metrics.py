@@ -50,6 +50,10 @@ def test_plan_is_a_pure_function_of_its_arguments():
     assert a == b
     assert [t.seed for t in a] != [t.seed for t in c]
     assert task_seed(3, 0) == a[0].seed
+    # neighbouring plan seeds share no task (seed + index would make plan 4 plan 3 moved by one)
+    assert not {t.seed for t in a} & {t.seed for t in c}
+    # objects interleaved inside each split: rope, ring, rope, ring...
+    assert [t.object for t in a] == ["rope", "ring"] * 5
 
 
 def test_tiny_plan_keeps_one_held_out_task_per_split():
@@ -64,6 +68,8 @@ def test_tiny_plan_keeps_one_held_out_task_per_split():
         {"objects": ()},
         {"val_fraction": 0.6, "test_fraction": 0.5},
         {"objects": ("rope", "rope")},
+        {"val_fraction": -0.1},
+        {"max_actions": 0},
     ],
 )
 def test_bad_plans_are_rejected(kwargs):
@@ -118,7 +124,7 @@ def test_parse_range():
     assert parse_range(None, 10) == range(10)
     assert parse_range("2:5", 10) == range(2, 5)
     assert parse_range(":4", 10) == range(0, 4)
-    for bad in ("5:2", "0:11", "x", "1:2:3"):
+    for bad in ("5:2", "0:11", "x", "1:2:3", "-1:3"):
         with pytest.raises(ValueError):
             parse_range(bad, 10)
 

@@ -134,6 +134,7 @@ def test_the_command_line_parses_without_importing_lerobot():
         ({"place_source": "oracle"}, "place_source must be one of"),
         ({"pick_prior": "keypoints"}, "pick_prior must be one of"),
         ({"chain_links": "geodesic"}, "chain_links must be one of"),
+        ({"keypoint_loss_weight": -0.1}, "keypoint_loss_weight"),
     ],
 )
 def test_invalid_config_values_are_rejected(kwargs, message):
@@ -180,6 +181,49 @@ def test_missing_goal_image_is_a_clear_error():
         cfg.validate_features()
 
 
+def _image(channels: int = 3, height: int = SIZE, width: int = SIZE) -> PolicyFeature:
+    return PolicyFeature(type=FeatureType.VISUAL, shape=(channels, height, width))
+
+
+@pytest.mark.parametrize(
+    "kwargs, features, message",
+    [
+        ({}, {"observation.images.goal": _image(3, SIZE, SIZE // 2)}, "the same shape"),
+        ({}, {"observation.images.top": _image(1), "observation.images.goal": _image(1)}, "3 channels"),
+        (
+            {},
+            {"observation.images.top": _image(3, 124), "observation.images.goal": _image(3, 124)},
+            "divisible",
+        ),
+        (
+            {"se2_augmentation": True},
+            {"observation.images.top": _image(3, SIZE, 64), "observation.images.goal": _image(3, SIZE, 64)},
+            "square",
+        ),
+        (
+            {"crop_size": 32},
+            {"observation.images.top": _image(3, 16, 16), "observation.images.goal": _image(3, 16, 16)},
+            "exceeds",
+        ),
+        (
+            {"keypoint_source": "ground_truth"},
+            {"observation.environment_state": None},
+            "needs 'observation.environment_state'",
+        ),
+    ],
+)
+def test_image_features_the_model_cannot_use_are_refused(kwargs, features, message):
+    cfg = small_config(**kwargs)
+    for key, feature in features.items():
+        if feature is None:
+            del cfg.input_features[key]
+        else:
+            cfg.input_features[key] = feature
+    with pytest.raises(ValueError, match=message):
+        cfg.validate_features()
+    small_config(**kwargs).validate_features()  # the same settings on the usual images: accepted
+
+
 def test_delta_indices_follow_the_keypoint_mode():
     assert small_config().observation_delta_indices == [0, 1]
     assert small_config(use_graph=False).observation_delta_indices is None
@@ -203,6 +247,13 @@ def test_a_jointly_trained_detector_gets_its_own_learning_rate():
 def test_pixel_table_round_trip():
     rc = torch.tensor([[0, 0], [SIZE - 1, SIZE - 1], [10, 70]])
     assert torch.equal(table_to_pixel_index(pixel_index_to_table(rc), SIZE, SIZE), rc)
+    # a pixel's point is its centre: half a pixel (0.48 m / 128 / 2) in from the workspace corner
+    lo, hi = camera.WORKSPACE_BOUNDS[:, 0], camera.WORKSPACE_BOUNDS[:, 1]
+    corner = pixel_index_to_table(torch.tensor([[0, 0]]))[0].double()
+    assert torch.allclose(corner, torch.tensor(lo + 0.48 / 128 / 2), atol=1e-6)
+    # points on or past the far edge belong to the last pixel, not outside the image
+    edge = torch.tensor([[hi[0], hi[1]], [hi[0] + 0.1, lo[1] - 0.1]], dtype=torch.float32)
+    assert table_to_pixel_index(edge, SIZE, SIZE).tolist() == [[SIZE - 1, SIZE - 1], [SIZE - 1, 0]]
 
 
 def _batch(n: int, two_steps: bool = False) -> dict[str, torch.Tensor]:
