@@ -113,6 +113,7 @@ def test_depth_observation_gives_heights_of_both_images(rope_env: DeformableEnv)
             assert heights[nearest > 3.0].max() < 1e-4  # the table, beyond a bead's reach
             assert (heights > 0.001).sum() > len(beads)
         assert obs["depth"]["top"].max() > bead_top + 0.002  # a bead on a bead
+        assert min(obs["depth"]["top"].min(), obs["depth"]["goal"].min()) >= 0.0  # never below the table
         goal_heights = obs["depth"]["goal"].copy()
         after, *_ = env.step(env.oracle_action())
         assert np.array_equal(after["depth"]["goal"], goal_heights)
@@ -153,3 +154,13 @@ def test_pack_rejects_bad_shapes() -> None:
         pack_environment_state(np.zeros((33, 2)), np.zeros((33, 2)), True)
     with pytest.raises(ValueError):
         unpack_environment_state(np.zeros(129))
+
+
+def test_heights_read_from_the_camera_stop_at_the_table_and_the_camera():
+    """1 m above the table: a depth of 0.99 m is 1 cm up; farther than the table (the depth
+    buffer's rounding) reads 0, nearer than the camera itself reads the camera's height."""
+    from gym_deformable.camera import CAMERA_HEIGHT, heights_above_table
+
+    depth = np.array([[0.99, CAMERA_HEIGHT + 0.003], [-0.2, CAMERA_HEIGHT]])
+    assert np.allclose(heights_above_table(depth), [[0.01, 0.0], [CAMERA_HEIGHT, 0.0]])
+    assert heights_above_table(depth).dtype == np.float32

@@ -135,45 +135,49 @@ def test_the_chain_controller_solves_a_line_to_v_task_and_the_script_reports_it(
     env.close()
 
 
-def test_fraction_maps_give_a_bead_and_its_goal_place_the_same_phase():
+@pytest.mark.parametrize("closed", [False, True])
+def test_fraction_maps_give_a_bead_and_its_goal_place_the_same_phase(closed):
+    """A rope laid straight for an N goal; a ring laid round for a square goal whose beads are
+    numbered from another start (turned by eleven beads): each bead's phase in the current
+    image's maps is the phase at its goal place in the goal image's."""
     from lerobot_graph_transporter.model.chain import fraction_maps
 
-    env = gym.make("gym_deformable/Rope-v0", disable_env_checker=True)
-    start = tasks.rope_template("line") + CENTRE
-    goal = tasks.rotate(tasks.rope_template("N"), 2.0) + CENTRE + [-0.05, 0.03]
+    n = 32 if closed else 24
+    if closed:
+        env = gym.make("gym_deformable/RopeRing-v0", disable_env_checker=True)
+        start = tasks.ring_template("circle") + CENTRE
+        # turned so that the goal chain is read from 0.92 of the way round: a shift's sign shows
+        goal = np.roll(tasks.rotate(tasks.ring_template("square"), 1.5), 11, axis=0) + CENTRE + [0.04, -0.03]
+    else:
+        env = gym.make("gym_deformable/Rope-v0", disable_env_checker=True)
+        start = tasks.rope_template("line") + CENTRE
+        goal = tasks.rotate(tasks.rope_template("N"), 2.0) + CENTRE + [-0.05, 0.03]
     obs, _ = env.reset(seed=0, options={"initial_xy": start, "goal_xy": goal})
     current, goal_xy = env.unwrapped.chain.xy(), env.unwrapped.goal_xy
     env.close()
-    maps = fraction_maps(obs["pixels"]["top"] / 255.0, obs["pixels"]["goal"] / 255.0, False, 24)
+    maps = fraction_maps(obs["pixels"]["top"] / 255.0, obs["pixels"]["goal"] / 255.0, closed, n)
     assert maps.shape == (4, 128, 128)
     on_object = np.abs(maps[:2]).sum(0) > 0
-    assert np.allclose(np.hypot(maps[0], maps[1])[on_object], 1.0, atol=1e-5)  # unit phasors on the rope
+    assert np.allclose(np.hypot(maps[0], maps[1])[on_object], 1.0, atol=1e-5)  # unit phasors on the object
     assert np.abs(maps[:2, ~on_object]).max() == 0  # and zero off it
 
     def phase(rc, channel):
         r, c = np.floor(rc).astype(int)
         return np.arctan2(maps[channel + 1, r, c], maps[channel, r, c])
 
-    perm = best_correspondence(current, goal_xy, is_ring=False)
+    def apart(a, b):
+        return abs(np.angle(np.exp(1j * (a - b))))
+
+    perm = best_correspondence(current, goal_xy, is_ring=closed)
     gaps = [
-        abs(
-            np.angle(
-                np.exp(
-                    1j
-                    * (
-                        phase(camera.table_to_pixel(current[perm[k]]), 0)
-                        - phase(camera.table_to_pixel(goal_xy[k]), 2)
-                    )
-                )
-            )
-        )
-        for k in range(24)
+        apart(phase(camera.table_to_pixel(current[perm[k]]), 0), phase(camera.table_to_pixel(goal_xy[k]), 2))
+        for k in range(n)
     ]
-    bead = np.pi / 23  # the phase between neighbouring beads of the rope
+    bead = 2 * np.pi / n if closed else np.pi / (n - 1)  # the phase between neighbouring beads
     assert np.median(gaps) < bead and max(gaps) < 3 * bead, np.array(gaps) / bead
-    # the ends of the rope lie at opposite phases (0 and pi): the maps tell them apart
-    ends = [phase(camera.table_to_pixel(current[perm[k]]), 0) for k in (0, 23)]
-    assert abs(np.angle(np.exp(1j * (ends[0] - ends[1])))) > 0.8 * np.pi
+    if not closed:  # the ends of the rope lie at opposite phases (0 and pi): the maps tell them apart
+        ends = [phase(camera.table_to_pixel(current[perm[k]]), 0) for k in (0, n - 1)]
+        assert apart(ends[0], ends[1]) > 0.8 * np.pi
 
 
 def test_displacement_map_is_largest_at_the_pixels_farthest_from_their_goal():
@@ -347,3 +351,27 @@ def test_resampling_spaces_points_evenly_by_arc_length_open_or_closed():
     expected = [[0.0, 0.0], [0.0, 2.0], [2.0, 2.0], [2.0, 0.0]]
     assert np.allclose(resample_chain(square, closed=False, samples=4), expected)
     assert np.allclose(resample_chain(square, closed=True, samples=8)[1::2], [[0, 1], [1, 2], [2, 1], [1, 0]])
+
+
+@pytest.mark.parametrize(
+    "object_id, reading",
+    [("Rope-v0", "reversed"), ("RopeRing-v0", "reversed"), ("RopeRing-v0", "turned")],
+)
+def test_hue_reading_of_an_object_lying_on_its_goal_sends_every_point_home(object_id, reading):
+    """The object lies on its goal read the other way round (or, a ring, turned by five beads
+    across where the hue wraps from 1 to 0): solved for the env, so every point's colour-read
+    target is where it already is, within one bead; the reversed readings take sign -1."""
+    from lerobot_graph_transporter.model.chain import HueTransfer
+
+    closed = object_id == "RopeRing-v0"
+    env = gym.make(f"gym_deformable/{object_id}", disable_env_checker=True, bead_colors="hue")
+    goal = (tasks.ring_template("circle") if closed else tasks.rope_template("V")) + CENTRE
+    initial = goal[::-1] if reading == "reversed" else np.roll(goal, 5, axis=0)
+    obs, info = env.reset(seed=0, options={"initial_xy": initial, "goal_xy": goal})
+    env.close()
+    assert info["is_success"]
+    count = 32 if closed else 24
+    transfer = HueTransfer(obs["pixels"]["top"] / 255.0, obs["pixels"]["goal"] / 255.0, closed, count)
+    assert transfer.sign == (-1.0 if reading == "reversed" else 1.0)
+    moved = np.linalg.norm(transfer.targets(transfer.points) - transfer.points, axis=1)
+    assert moved.max() * camera.METERS_PER_PIXEL < tasks.BEAD_SPACING, moved.max()
