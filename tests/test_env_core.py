@@ -8,7 +8,7 @@ import gym_deformable  # noqa: F401  (registers the ids)
 import gymnasium as gym
 import numpy as np
 import pytest
-from gym_deformable.camera import WORKSPACE_BOUNDS
+from gym_deformable.camera import SUCCESS_THRESHOLD_M, WORKSPACE_BOUNDS
 from gym_deformable.env import DeformableEnv
 from gym_deformable.state import unpack_environment_state
 from gym_deformable.tasks import ROPE_SHAPES, ring_template, rope_template
@@ -239,7 +239,7 @@ def test_success_is_the_papers_threshold_and_ends_the_episode(rope_env: Deformab
     initial = goal + np.array([offset_cm / 100, 0.0])
     _, info = rope_env.reset(seed=0, options={"initial_xy": initial, "goal_xy": goal})
     assert info["distance"] == pytest.approx(offset_cm / 100, abs=2e-3)
-    near = offset_cm < 1.644
+    near = offset_cm / 100 < SUCCESS_THRESHOLD_M
     assert info["is_success"] is near
     corner = np.array([WORKSPACE_BOUNDS[0, 0] + 0.02, WORKSPACE_BOUNDS[1, 0] + 0.02])
     obs, _, terminated, truncated, info = rope_env.step(np.concatenate([corner, corner + 0.03]))

@@ -219,9 +219,9 @@ def test_coverage_counts_beads_and_keypoints_within_one_mask_deviation():
 def test_frames_pair_each_frame_with_the_next_of_its_own_episode(tiny_dataset):
     from lerobot_graph_transporter.demonstrations.generate import load_sidecar
 
-    episodes = [e["episode_index"] for e in load_sidecar(tiny_dataset)["episodes"]][:3]
-    frames = kpt.load_frames(tiny_dataset, TINY_REPO_ID, episodes, progress=False)
-    lengths = [e["n_actions"] for e in load_sidecar(tiny_dataset)["episodes"]][:3]
+    first = load_sidecar(tiny_dataset)["episodes"][:3]
+    frames = kpt.load_frames(tiny_dataset, TINY_REPO_ID, [e["episode_index"] for e in first], progress=False)
+    lengths = [e["n_actions"] for e in first]
     assert len(frames.images) == sum(lengths)
     # every frame but each episode's last is a source; its target the frame after it
     starts = np.cumsum([0, *lengths[:-1]])

@@ -142,7 +142,7 @@ def test_fraction_maps_give_a_bead_and_its_goal_place_the_same_phase(closed):
     image's maps is the phase at its goal place in the goal image's."""
     from lerobot_graph_transporter.model.chain import fraction_maps
 
-    n = 32 if closed else 24
+    n = tasks.RING_BEADS if closed else tasks.ROPE_BEADS
     if closed:
         env = gym.make("gym_deformable/RopeRing-v0", disable_env_checker=True)
         start = tasks.ring_template("circle") + CENTRE
@@ -348,8 +348,7 @@ def test_resampling_spaces_points_evenly_by_arc_length_open_or_closed():
     end); open, the path 0-1-2-3 (length 6) sampled at 0, 2, 4 and 6 gives the corners too."""
     square = np.array([[0.0, 0.0], [0.0, 2.0], [2.0, 2.0], [2.0, 0.0]])
     assert np.allclose(resample_chain(square, closed=True, samples=4), square)
-    expected = [[0.0, 0.0], [0.0, 2.0], [2.0, 2.0], [2.0, 0.0]]
-    assert np.allclose(resample_chain(square, closed=False, samples=4), expected)
+    assert np.allclose(resample_chain(square, closed=False, samples=4), square)
     assert np.allclose(resample_chain(square, closed=True, samples=8)[1::2], [[0, 1], [1, 2], [2, 1], [1, 0]])
 
 
@@ -370,7 +369,7 @@ def test_hue_reading_of_an_object_lying_on_its_goal_sends_every_point_home(objec
     obs, info = env.reset(seed=0, options={"initial_xy": initial, "goal_xy": goal})
     env.close()
     assert info["is_success"]
-    count = 32 if closed else 24
+    count = tasks.RING_BEADS if closed else tasks.ROPE_BEADS
     transfer = HueTransfer(obs["pixels"]["top"] / 255.0, obs["pixels"]["goal"] / 255.0, closed, count)
     assert transfer.sign == (-1.0 if reading == "reversed" else 1.0)
     moved = np.linalg.norm(transfer.targets(transfer.points) - transfer.points, axis=1)
