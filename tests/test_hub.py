@@ -214,3 +214,86 @@ def test_images_of_another_size_are_refused_clearly(trained):
         policy.select_action(batch)
     with pytest.raises(KeyError, match="observation.images.goal"):
         policy.select_action({"observation.images.top": torch.rand(1, 3, 64, 64)})
+
+
+def test_model_card_names_the_model_and_its_settings_from_the_config():
+    """The card of a baseline says so in its title and lists the baseline's metrics; the table's
+    settings are the config's own (width and depth, in that order)."""
+    from lerobot_graph_transporter.configuration_graph_transporter import GraphTransporterConfig
+
+    metrics = {
+        "graph_transporter": {"rope": {"e_pick": 0.5, "e_place": 0.5, "success_rate": 0.1, "n_tasks": 4}},
+        "baseline": {"rope": {"e_pick": 0.25, "e_place": 0.125, "success_rate": 0.5, "n_tasks": 4}},
+    }
+    baseline = GraphTransporterConfig(use_graph=False, fcn_width=8, fcn_depth=3)
+    text = model_card_text("u/m", baseline, "u/d", {}, metrics)
+    assert text.startswith("# Transporter without graph (the paper's baseline) for goal-conditioned")
+    assert "| fcn_width x depth | 8 x 3 |" in text and "| use_graph | False |" in text
+    assert "| rope | 0.250 | 0.125 | 50 % | 4 |" in text and "0.500" not in text
+    graph = model_card_text("u/m", GraphTransporterConfig(), "u/d", {}, metrics)
+    assert graph.startswith("# Graph-Transporter for goal-conditioned")
+
+
+def test_model_card_metrics_are_found_in_the_run_folder_or_up_to_three_above(tmp_path):
+    """push_model_to_hub looks for reproduce's results.json from the training run's output_dir
+    (reproduce trains in <out>/train/<model>): there or 1, 2 or 3 folders up, no further."""
+    from lerobot_graph_transporter.hub import find_metrics
+
+    results = {"graph_transporter": {"rope": {"e_pick": 0.1}}}
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "results.json").write_text(json.dumps(results))
+    deep = tmp_path / "a" / "b" / "c" / "d" / "e"
+    deep.mkdir(parents=True)
+    assert find_metrics(tmp_path / "a") == results
+    assert find_metrics(tmp_path / "a" / "b" / "c" / "d") == results  # 3 folders up
+    assert find_metrics(deep) is None  # 4 up: another run's, not this one's
+    assert find_metrics(None) is None
+    (tmp_path / "a" / "results.json").write_text("{half written")
+    assert find_metrics(tmp_path / "a" / "b") is None
+
+
+def test_a_local_checkpoint_is_checked_before_loading(tmp_path, monkeypatch):
+    """On hand-made folders: a missing config.json is named unless the caller brings its own config
+    (from_pretrained(path, config=...)), another policy's config, an unknown field and an invalid
+    value are named as such, and a bare name with no "/" is a local folder (a Hub id is
+    user/name), reported as missing."""
+    from lerobot_graph_transporter.hub import check_local_checkpoint
+
+    ckpt = tmp_path / "ckpt"
+    ckpt.mkdir()
+    (ckpt / "model.safetensors").write_bytes(b"")
+    with pytest.raises(FileNotFoundError, match="lacks config.json"):
+        check_local_checkpoint(ckpt)
+    check_local_checkpoint(ckpt, needs_config=False)
+    (ckpt / "config.json").write_text(json.dumps({"type": "act"}))
+    with pytest.raises(ValueError, match="is a 'act' policy, not graph_transporter"):
+        check_local_checkpoint(ckpt)
+    (ckpt / "config.json").write_text(json.dumps({"type": "graph_transporter", "fcn_widht": 8}))
+    with pytest.raises(ValueError, match=r"does not know: \['fcn_widht'\]"):
+        check_local_checkpoint(ckpt)
+    (ckpt / "config.json").write_text(json.dumps({"type": "graph_transporter", "fcn_width": 0}))
+    with pytest.raises(ValueError, match="config.json: fcn_width must be a positive integer, got 0"):
+        check_local_checkpoint(ckpt)
+    (ckpt / "config.json").write_text(json.dumps({"type": "graph_transporter"}))
+    check_local_checkpoint(ckpt)
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(FileNotFoundError, match="no checkpoint at nowhere"):
+        check_local_checkpoint("nowhere")
+    check_local_checkpoint("user/model")  # a Hub id: left to huggingface_hub
+
+
+def test_dataset_card_counts_each_objects_splits_and_the_tasks_left_out(tmp_path):
+    """The card's split table and its skipped and dropped counts, on a hand-made sidecar whose
+    splits all differ (the tiny dataset has one episode in each)."""
+    from lerobot_graph_transporter.demonstrations.generate import SIDECAR
+    from lerobot_graph_transporter.hub import dataset_card_kwargs
+
+    splits = {"rope": ["train"] * 3 + ["val"] * 2 + ["test"], "ring": ["train", "test", "test"]}
+    episodes = [{"object": obj, "split": split} for obj, names in splits.items() for split in names]
+    sidecar = {"plan": {"tasks_per_object": 6, "seed": 3}, "episodes": episodes, "skipped": 4, "dropped": 1}
+    (tmp_path / SIDECAR).parent.mkdir(parents=True)
+    (tmp_path / SIDECAR).write_text(json.dumps(sidecar))
+    card = dataset_card_kwargs(tmp_path)["dataset_description"]
+    assert "| rope | 3 | 2 | 1 |" in card and "| ring | 1 | 0 | 2 |" in card
+    assert "(4 tasks skipped as already solved, 1 dropped as unsolved" in card
+    assert "`graph-transporter generate --tasks-per-object 6 --seed 3`" in card

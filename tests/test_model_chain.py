@@ -3,6 +3,7 @@ from the current to the goal configuration by arc length."""
 
 from __future__ import annotations
 
+import itertools
 import json
 
 import gymnasium as gym
@@ -12,13 +13,18 @@ from gym_deformable import camera, tasks
 from gym_deformable.oracle import best_correspondence
 
 from lerobot_graph_transporter.model.chain import (
+    OFF_OBJECT_PENALTY,
+    SATURATION_THRESHOLD,
     ChainTransfer,
     chain_action,
     chain_order,
     chain_place,
     displacement_map,
+    link_lengths,
+    object_mask,
     object_points,
     resample_chain,
+    smooth_chain,
 )
 
 CENTRE = camera.WORKSPACE_BOUNDS.mean(axis=1)
@@ -374,3 +380,104 @@ def test_hue_reading_of_an_object_lying_on_its_goal_sends_every_point_home(objec
     assert transfer.sign == (-1.0 if reading == "reversed" else 1.0)
     moved = np.linalg.norm(transfer.targets(transfer.points) - transfer.points, axis=1)
     assert moved.max() * camera.METERS_PER_PIXEL < tasks.BEAD_SPACING, moved.max()
+
+
+def test_the_object_mask_is_the_pixels_whose_channels_spread_past_the_threshold():
+    """Saturation, not brightness, by hand: a red and a dark red bead and a yellowish pixel
+    (spread 0.75, 0.25 and 0.3 > 60/255) are the object; the grey table (its own spread 11/255),
+    a spread of exactly the threshold and white are not. Only (H, W, 3) images are read."""
+    image = np.full((2, 3, 3), 0.8)
+    image[0, 0] = [0.85, 0.25, 0.10]
+    image[0, 1] = [0.30, 0.05, 0.05]
+    image[0, 2] = [0.60, 0.60, 0.30]
+    image[1, 0] = [0.8 + 11 / 255, 0.8, 0.8]
+    image[1, 1] = [SATURATION_THRESHOLD, 0.0, 0.0]
+    image[1, 2] = [1.0, 1.0, 1.0]
+    assert np.array_equal(object_mask(image), [[True, True, True], [False, False, False]])
+    for bad in (np.zeros((4, 4)), np.zeros((4, 4, 4))):  # grey, RGBA
+        with pytest.raises(ValueError, match=r"\(H, W, 3\)"):
+            object_mask(bad)
+
+
+def test_smoothing_averages_each_point_with_its_neighbours_and_an_open_chain_keeps_its_ends():
+    """The 2 x 2 square by hand: each point becomes 1/2 of itself plus 1/4 of each neighbour;
+    closed, the first and last points are neighbours; open, the ends stay put. The chain given is
+    left as it was (``ChainTransfer`` smooths its own ordered copies)."""
+    square = np.array([[0.0, 0.0], [0.0, 2.0], [2.0, 2.0], [2.0, 0.0]])
+    given = square.copy()
+    assert np.allclose(smooth_chain(square, closed=True), [[0.5, 0.5], [0.5, 1.5], [1.5, 1.5], [1.5, 0.5]])
+    assert np.allclose(smooth_chain(square, closed=False), [[0.0, 0.0], [0.5, 1.5], [1.5, 1.5], [2.0, 0.0]])
+    assert np.array_equal(square, given)
+
+
+def test_link_lengths_charge_the_share_of_each_link_that_lies_over_the_table():
+    """A bar of object along pixel row 3, columns 0-11, and points at pixel centres: a link along
+    it costs its length; the link between columns 8.5 and 22.5 runs 10.5 of its 14 px (3/4) over
+    the table, read the same from either end; a link along row 0 (all table) costs 1 +
+    OFF_OBJECT_PENALTY times its length. Row 3.5 is in pixel row 3 (floor, not rounding)."""
+    mask = np.zeros((5, 24), dtype=bool)
+    mask[3, :12] = True
+    points = np.array([[3.5, 2.5], [3.5, 8.5], [3.5, 22.5], [0.5, 2.5], [0.5, 22.5]])
+    lengths = link_lengths(points, mask)
+    assert lengths[0, 1] == pytest.approx(6.0)
+    half_off = 14.0 * (1.0 + 0.75 * OFF_OBJECT_PENALTY)
+    assert lengths[1, 2] == pytest.approx(half_off) and lengths[2, 1] == pytest.approx(half_off)
+    assert lengths[3, 4] == pytest.approx(20.0 * (1.0 + OFF_OBJECT_PENALTY))
+
+
+def _tour_length(points: np.ndarray, order: np.ndarray) -> float:
+    return float(np.linalg.norm(points[order] - points[np.roll(order, -1)], axis=1).sum())
+
+
+def test_a_ring_is_ordered_into_the_shortest_tour_counting_the_link_that_closes_it():
+    """Five points where the tour 4-1-0-2-3 has the shortest stretch before its closing link
+    (3 sqrt 5 + 3) but closes with a long one (2 sqrt 5): counted whole it is 0.95 longer than
+    the best tour, 0-4-1-2-3 (found by trying all 12)."""
+    points = np.array([[2.0, 2.0], [3.0, 4.0], [0.0, 3.0], [0.0, 0.0], [4.0, 2.0]])
+    shortest = min(_tour_length(points, np.array((0, *rest))) for rest in itertools.permutations(range(1, 5)))
+    assert shortest == pytest.approx(2 + np.sqrt(5) + np.sqrt(10) + 3 + 2 * np.sqrt(2))
+    assert _tour_length(points, chain_order(points, closed=True)) == pytest.approx(shortest)
+
+
+def test_an_open_chain_walked_from_its_middle_is_turned_to_run_end_to_end():
+    """Five points on a line, the first in the middle: walked from it alone (``starts=1``, as
+    ``fraction_maps`` walks from a few points only) the walk reaches one end and jumps back, and
+    2-opt must be free to reverse the stretch the walk began with. More starts than points (an
+    object of 5 pixels under ``fraction_maps``' 8) walk from each point once."""
+    cols = np.array([2.0, 1.0, 0.0, 3.0, 4.0])
+    points = np.stack([np.zeros(5), cols], axis=1)
+    end_to_end = [0.0, 1.0, 2.0, 3.0, 4.0]
+    for starts in (1, 8):
+        assert list(cols[chain_order(points, closed=False, starts=starts)]) in (end_to_end, end_to_end[::-1])
+
+
+@pytest.mark.parametrize("points", [np.zeros((4, 3)), np.zeros((1, 2)), np.zeros(4)])
+def test_chain_order_refuses_anything_but_two_or_more_2d_points(points):
+    """3-D points, a single point or a flat array would otherwise be ordered into a chain silently."""
+    with pytest.raises(ValueError, match="points must be"):
+        chain_order(points, closed=False)
+
+
+def test_on_object_links_are_charged_on_each_images_mask_grown_by_a_pixel(monkeypatch):
+    """A rope's shaded edge falls below the saturation threshold, so ``links="on_object"`` orders
+    both images' points on their object masks grown by one pixel (a 2 x 6 bar: its 4 x 8 block);
+    ``"straight"`` on no mask."""
+    import lerobot_graph_transporter.model.chain as chain_module
+
+    image = np.full((8, 10, 3), 0.8)
+    image[3:5, 2:8] = [0.85, 0.25, 0.10]
+    grown = np.zeros((8, 10), dtype=bool)
+    grown[2:6, 1:9] = True
+    masks = []
+    original = chain_module.chain_order
+
+    def recording(points, closed, starts=None, mask=None):
+        masks.append(mask)
+        return original(points, closed, starts, mask)
+
+    monkeypatch.setattr(chain_module, "chain_order", recording)
+    assert chain_module.image_transfer(image, image, False, 6, links="on_object") is not None
+    assert len(masks) == 2 and all(np.array_equal(mask, grown) for mask in masks)
+    masks.clear()
+    chain_module.image_transfer(image, image, False, 6, links="straight")
+    assert masks == [None, None]

@@ -1185,3 +1185,97 @@ def test_a_checkpoint_trained_on_a_repo_id_alone_is_checked_against_this_machine
     local = _sidecar(home / "someone" / "rope_demos", [(0, "rope", 11, "train", "line")])
     assert trained_on("someone/rope_demos") == ((local, None), [])
     assert trained_on("not a repo id!") == (None, [])
+
+
+def test_reproduce_hands_each_preset_field_to_its_own_stage(monkeypatch, tmp_path):
+    """A preset whose fields all differ: each reaches the stage it is for and no other field
+    stands in for it; above all the held-out tasks start at ``eval_seed``, not at the training
+    ``seed``, both in lerobot-eval and in the goal shapes drawn for its tasks."""
+    from types import SimpleNamespace
+
+    from lerobot_graph_transporter.evaluation.protocol import Preset
+
+    reproduce_module, _ = _stub_reproduce_stages(monkeypatch)
+    _fake_measurements(monkeypatch, reproduce_module, lambda overrides: [True])
+    preset = Preset(
+        tasks_per_object=3,
+        steps=40,
+        batch_size=5,
+        eval_episodes=6,
+        detector_steps=7,
+        workers=8,
+        train_jobs=1,
+        eval_jobs=1,
+        eval_batch_size=9,
+        seed=10,
+        eval_seed=11,
+    )
+    seen: dict[str, set] = {stage: set() for stage in ("generate", "detector", "train", "eval", "shapes")}
+
+    def generate(root, repo_id, plan, workers, **kwargs):
+        seen["generate"].add((plan.tasks_per_object, plan.seed, workers))
+        return SimpleNamespace(summary=lambda: "made")
+
+    def detector(root, repo_id, output, settings, **kwargs):
+        seen["detector"].add((settings.steps, settings.seed))
+        return {"policy_flags": [], "val": {"bead_coverage": 0.9, "keypoint_precision": 0.9}}
+
+    def train(train_dir, steps, batch_size, seed, **kwargs):
+        seen["train"].add((steps, batch_size, seed))
+        return train_dir / "pretrained_model"
+
+    def held_out(checkpoint, obj, out, eval_episodes, seed, eval_batch_size, **kwargs):
+        seen["eval"].add((eval_episodes, seed, eval_batch_size))
+        solved = [True] * eval_episodes
+        return {
+            "success_rate": 1.0,
+            "n_tasks": eval_episodes,
+            "successes": eval_episodes,
+            "episode_successes": solved,
+        }
+
+    def by_shape(obj, out, summary, seed=None, **kwargs):  # the real default: EVAL_SEED
+        seen["shapes"].add(seed)
+        return summary
+
+    monkeypatch.setattr(reproduce_module, "generate", generate)
+    monkeypatch.setattr(reproduce_module, "pretrain_detector", detector)
+    monkeypatch.setattr(reproduce_module.lerobot_runs, "train", train)
+    monkeypatch.setattr(reproduce_module, "held_out_success", held_out)
+    monkeypatch.setattr(reproduce_module, "add_success_by_shape", by_shape)
+    reproduce_module.reproduce(tmp_path / "out", preset, "fields", tmp_path / "results", progress=False)
+    assert seen == {
+        "generate": {(3, 10, 8)},
+        "detector": {(7, 10)},
+        "train": {(40, 5, 10)},
+        "eval": {(6, 11, 9)},
+        "shapes": {11},
+    }
+
+
+def test_preset_overrides_refuse_counts_below_one_but_take_any_seed():
+    """A zero count (``--steps 0``, ``--eval-episodes 0``) would run a stage on nothing and report it;
+    a seed of 0 is a seed like any other."""
+    from lerobot_graph_transporter.evaluation.reproduce import PRESETS, preset_with_overrides
+
+    assert preset_with_overrides("demo", steps=None, seed=0) == replace(PRESETS["demo"], seed=0)
+    for field in ("steps", "eval_episodes", "workers", "eval_jobs"):
+        with pytest.raises(ValueError, match=f"--{field.replace('_', '-')} must be >= 1, got 0"):
+            preset_with_overrides("demo", **{field: 0})
+    with pytest.raises(ValueError, match="unknown preset 'dmeo'"):
+        preset_with_overrides("dmeo")
+
+
+def test_each_objects_env_task_is_that_objects_env():
+    """``ENV_TASKS`` names the env lerobot-eval runs for an object's results row: the rope's is
+    the open chain of 24 beads, the ring's the closed one of 32."""
+    import gymnasium as gym
+    from gym_deformable import tasks
+
+    from lerobot_graph_transporter.evaluation.protocol import ENV_TASKS
+
+    assert sorted(ENV_TASKS) == ["ring", "rope"]
+    for obj, beads in (("rope", tasks.ROPE_BEADS), ("ring", tasks.RING_BEADS)):
+        env = gym.make(f"gym_deformable/{ENV_TASKS[obj]}", disable_env_checker=True)
+        assert (env.unwrapped.is_ring, env.unwrapped.n_beads) == (obj == "ring", beads)
+        env.close()

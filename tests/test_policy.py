@@ -798,3 +798,39 @@ def test_place_kernel_diagnosis_splits_the_place_map_exactly():
         mean = offset.mean(dim=0, keepdim=True).expand_as(offset)
         varied = diagnose.mean_offset_parts(kept, mean)
         assert (varied["offset_varying_norm"] > 0).all()
+
+
+def test_the_pipelines_pass_images_state_and_actions_through_whatever_the_dataset_stats():
+    """The model reads [0, 1] images and acts in metres, converting through the camera itself:
+    given a dataset's statistics, as lerobot-train gives them, the preprocessor must normalise
+    nothing and the postprocessor unnormalise nothing, or the actions would leave in other units."""
+    from lerobot_graph_transporter.processor_graph_transporter import (
+        make_graph_transporter_pre_post_processors,
+    )
+
+    def stats(shape: tuple[int, ...]) -> dict[str, torch.Tensor]:
+        return {
+            "mean": torch.full(shape, 0.5),
+            "std": torch.full(shape, 0.2),
+            "min": torch.full(shape, 0.1),
+            "max": torch.full(shape, 0.9),
+        }
+
+    dataset_stats = {
+        "observation.images.top": stats((3, 1, 1)),
+        "observation.images.goal": stats((3, 1, 1)),
+        "observation.environment_state": stats((ENV_STATE_DIM,)),
+        "action": stats((4,)),
+    }
+    pre, post = make_graph_transporter_pre_post_processors(small_config(), dataset_stats)
+    generator = torch.Generator().manual_seed(0)
+    batch = {
+        "observation.images.top": torch.rand(1, 3, SIZE, SIZE, generator=generator),
+        "observation.images.goal": torch.rand(1, 3, SIZE, SIZE, generator=generator),
+        "observation.environment_state": torch.rand(1, ENV_STATE_DIM, generator=generator),
+        "action": torch.tensor([[0.05, -0.10, 0.12, 0.03]]),
+    }
+    processed = pre(dict(batch))
+    for key, value in batch.items():
+        assert torch.equal(processed[key], value), key
+    assert torch.equal(post(batch["action"].clone()), batch["action"])
