@@ -71,3 +71,24 @@ def test_compare_pairs_the_imitation_errors_of_the_runs_goal_shapes_frames_alone
     row = next(line for line in out.splitlines() if line.startswith("| rope | e_pick | "))
     assert row.startswith("| rope | e_pick | run 0.0300 | ref 0.0400 | -0.0100 (-0.0100 to -0.0100) |")
     assert row.endswith("| 3 / 2 |")
+
+
+def test_compare_warns_when_the_runs_episodes_came_from_another_simulation_build(tmp_path, capsys):
+    """The same seeds on another pybullet or numpy build give other episodes: the pairs are then
+    two draws per task, said on stderr (not refused); runs of one build, or one without a
+    recorded fingerprint, are paired without it."""
+    from lerobot_graph_transporter.cli import main as cli_main
+
+    def run(label: str, fingerprint: str | None) -> str:
+        rope = {"episode_successes": [True, False]}
+        if fingerprint is not None:
+            rope["simulation_fingerprint"] = fingerprint
+        path = tmp_path / f"{label}.json"
+        path.write_text(json.dumps({"objects": ["rope"], "rope": rope}))
+        return f"{label}={path}"
+
+    assert cli_main(["compare", run("a", "0123"), run("b", "4567")]) == 0
+    assert "warning: b on rope ran on another simulation build than a" in capsys.readouterr().err
+    for other in (run("c", "0123"), run("d", None)):
+        assert cli_main(["compare", run("a", "0123"), other]) == 0
+        assert "warning" not in capsys.readouterr().err
