@@ -7,10 +7,11 @@ import json
 from pathlib import Path
 
 
-def _summary(folder: Path, label: str, successes: list[bool], **extra) -> str:
-    """A hand-made evaluate summary.json of the rope alone, as compare's ``LABEL=PATH`` argument."""
+def _summary(folder: Path, label: str, successes: list[bool], rope: dict | None = None, **extra) -> str:
+    """A hand-made evaluate summary.json of the rope alone (``rope``: more of its fields), as
+    compare's ``LABEL=PATH`` argument."""
     folder.mkdir(parents=True, exist_ok=True)
-    summary = {"objects": ["rope"], **extra, "rope": {"episode_successes": successes}}
+    summary = {"objects": ["rope"], **extra, "rope": {"episode_successes": successes, **(rope or {})}}
     (folder / f"{label}.json").write_text(json.dumps(summary))
     return f"{label}={folder / f'{label}.json'}"
 
@@ -61,10 +62,8 @@ def test_compare_pairs_the_imitation_errors_of_the_runs_goal_shapes_frames_alone
         frames = {"rope": {"pick": pick, "place": [0.05] * 5, "episode": episodes, "shape": shapes}}
         (tmp_path / label).mkdir()
         (tmp_path / label / "imitation_test.frames.json").write_text(json.dumps(frames))
-        extra = {"imitation_cache": "imitation_test.json"}
-        summary = {"objects": ["rope"], **extra, "rope": {"episode_successes": [True], "goal_shapes": ["V"]}}
-        (tmp_path / label / "summary.json").write_text(json.dumps(summary))
-        runs.append(f"{label}={tmp_path / label / 'summary.json'}")
+        cache = "imitation_test.json"
+        runs.append(_summary(tmp_path / label, label, [True], {"goal_shapes": ["V"]}, imitation_cache=cache))
     assert cli_main(["compare", *runs]) == 0
     out = capsys.readouterr().out
     # V's frames: run 0.01 0.03 0.05 (mean 0.03), ref 0.02 0.04 0.06 (0.04), each 0.01 closer
@@ -80,12 +79,8 @@ def test_compare_warns_when_the_runs_episodes_came_from_another_simulation_build
     from lerobot_graph_transporter.cli import main as cli_main
 
     def run(label: str, fingerprint: str | None) -> str:
-        rope = {"episode_successes": [True, False]}
-        if fingerprint is not None:
-            rope["simulation_fingerprint"] = fingerprint
-        path = tmp_path / f"{label}.json"
-        path.write_text(json.dumps({"objects": ["rope"], "rope": rope}))
-        return f"{label}={path}"
+        recorded = {} if fingerprint is None else {"simulation_fingerprint": fingerprint}
+        return _summary(tmp_path, label, [True, False], recorded)
 
     assert cli_main(["compare", run("a", "0123"), run("b", "4567")]) == 0
     assert "warning: b on rope ran on another simulation build than a" in capsys.readouterr().err

@@ -1191,7 +1191,6 @@ def test_reproduce_hands_each_preset_field_to_its_own_stage(monkeypatch, tmp_pat
     """A preset whose fields all differ: each reaches the stage it is for and no other field
     stands in for it; above all the held-out tasks start at ``eval_seed``, not at the training
     ``seed``, both in lerobot-eval and in the goal shapes drawn for its tasks."""
-    from types import SimpleNamespace
 
     from lerobot_graph_transporter.evaluation.protocol import Preset
 
@@ -1212,37 +1211,47 @@ def test_reproduce_hands_each_preset_field_to_its_own_stage(monkeypatch, tmp_pat
     )
     seen: dict[str, set] = {stage: set() for stage in ("generate", "detector", "train", "eval", "shapes")}
 
-    def generate(root, repo_id, plan, workers, **kwargs):
-        seen["generate"].add((plan.tasks_per_object, plan.seed, workers))
-        return SimpleNamespace(summary=lambda: "made")
+    def record(stage: str, owner, name: str, fields) -> None:
+        """Wrap the stand-in to keep the fields it was given."""
+        stand_in = getattr(owner, name)
 
-    def detector(root, repo_id, output, settings, **kwargs):
-        seen["detector"].add((settings.steps, settings.seed))
-        return {"policy_flags": [], "val": {"bead_coverage": 0.9, "keypoint_precision": 0.9}}
+        def recording(*args, **kwargs):
+            seen[stage].add(fields(*args, **kwargs))
+            return stand_in(*args, **kwargs)
 
-    def train(train_dir, steps, batch_size, seed, **kwargs):
-        seen["train"].add((steps, batch_size, seed))
-        return train_dir / "pretrained_model"
+        monkeypatch.setattr(owner, name, recording)
 
-    def held_out(checkpoint, obj, out, eval_episodes, seed, eval_batch_size, **kwargs):
-        seen["eval"].add((eval_episodes, seed, eval_batch_size))
-        solved = [True] * eval_episodes
-        return {
-            "success_rate": 1.0,
-            "n_tasks": eval_episodes,
-            "successes": eval_episodes,
-            "episode_successes": solved,
-        }
-
-    def by_shape(obj, out, summary, seed=None, **kwargs):  # the real default: EVAL_SEED
-        seen["shapes"].add(seed)
-        return summary
-
-    monkeypatch.setattr(reproduce_module, "generate", generate)
-    monkeypatch.setattr(reproduce_module, "pretrain_detector", detector)
-    monkeypatch.setattr(reproduce_module.lerobot_runs, "train", train)
-    monkeypatch.setattr(reproduce_module, "held_out_success", held_out)
-    monkeypatch.setattr(reproduce_module, "add_success_by_shape", by_shape)
+    record(
+        "generate",
+        reproduce_module,
+        "generate",
+        lambda root, repo_id, plan, workers, **k: (plan.tasks_per_object, plan.seed, workers),
+    )
+    record(
+        "detector",
+        reproduce_module,
+        "pretrain_detector",
+        lambda root, repo_id, output, settings, **k: (settings.steps, settings.seed),
+    )
+    record(
+        "train",
+        reproduce_module.lerobot_runs,
+        "train",
+        lambda train_dir, steps, batch_size, seed, **k: (steps, batch_size, seed),
+    )
+    record(
+        "eval",
+        reproduce_module,
+        "held_out_success",
+        lambda checkpoint, obj, out, eval_episodes, seed, eval_batch_size, **k: (
+            eval_episodes,
+            seed,
+            eval_batch_size,
+        ),
+    )
+    monkeypatch.setattr(reproduce_module, "add_success_by_shape", lambda obj, out, summary, **k: summary)
+    # the real default is EVAL_SEED: a call without the preset's seed shows as None
+    record("shapes", reproduce_module, "add_success_by_shape", lambda obj, out, summary, seed=None, **k: seed)
     reproduce_module.reproduce(tmp_path / "out", preset, "fields", tmp_path / "results", progress=False)
     assert seen == {
         "generate": {(3, 10, 8)},
