@@ -33,17 +33,21 @@ def test_compare_counts_the_runs_successes_and_which_tasks_each_solved_alone(tmp
     assert f"| rope | run | 6 / 7 | 5 | 1 | {p:.3f} |" in table
 
 
-def test_compare_refuses_one_run_a_run_without_task_successes_and_another_batch_size(tmp_path, capsys):
+def test_compare_refuses_one_run_a_run_without_task_successes_and_another_seed(tmp_path, capsys):
     """Each is a comparison that would mislead or crash: nothing to pair with, a file with no
-    per-task successes (a traceback before), or tasks met with another lerobot-eval batch size."""
+    per-task successes (a traceback before), or tasks drawn from other seeds. Another lerobot-eval
+    batch size is paired: the tasks are the same (the slow lerobot-eval test shows the episodes are)."""
     from lerobot_graph_transporter.cli import main as cli_main
 
     a = _summary(tmp_path, "a", [True, False], seed=100_000, eval_batch_size=2)
     b = _summary(tmp_path, "b", [True, True], seed=100_000, eval_batch_size=4)
+    other_seed = _summary(tmp_path, "s", [True, True], seed=7, eval_batch_size=2)
     assert cli_main(["compare", a]) == 2
     assert "compare needs at least two LABEL=PATH runs" in capsys.readouterr().err
-    assert cli_main(["compare", a, b]) == 2
-    assert "b and a ran on different tasks (eval_batch_size 4 vs 2)" in capsys.readouterr().err
+    assert cli_main(["compare", a, other_seed]) == 2
+    assert "s and a ran on different tasks (seed 7 vs 100000)" in capsys.readouterr().err
+    assert cli_main(["compare", a, b]) == 0
+    assert "| rope | b | 2 / 2 | 1 | 0 | 1.000 |" in capsys.readouterr().out
     counts = tmp_path / "counts.json"
     counts.write_text(json.dumps({"objects": ["rope"], "rope": {"n_tasks": 2, "successes": 1}}))
     assert cli_main(["compare", a, f"c={counts}"]) == 2

@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import BIN, SMALL, TINY_REPO_ID, subprocess_env
 
@@ -114,28 +115,46 @@ def test_env_goal_shapes_flag_reaches_the_envs_lerobot_eval_makes():
     vec.close()
 
 
-def test_lerobot_eval_runs_the_checkpoint(trained, tmp_path):
-    ckpt = trained / "checkpoints" / "last" / "pretrained_model"
-    out = tmp_path / "eval"
+def _lerobot_eval(ckpt: Path, out: Path, *, n_episodes: int, batch_size: int, seed: int) -> dict:
+    """lerobot-eval of the checkpoint on the ring; its summary (``summarize_eval``)."""
     cmd = [
         str(BIN / "lerobot-eval"),
         f"--policy.path={ckpt}",
         "--env.type=deformable",
         "--env.task=RopeRing-v0",
-        "--eval.n_episodes=2",
-        "--eval.batch_size=2",
+        f"--eval.n_episodes={n_episodes}",
+        f"--eval.batch_size={batch_size}",
         "--policy.device=cpu",
         f"--output_dir={out}",
-        "--seed=7",
+        f"--seed={seed}",
     ]
     run = subprocess.run(cmd, capture_output=True, text=True, env=subprocess_env(), timeout=600)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
-    info = json.loads((out / "eval_info.json").read_text())
-    summary = lerobot_runs.summarize_eval(info)
+    return lerobot_runs.summarize_eval(json.loads((out / "eval_info.json").read_text()))
+
+
+def _video_frames(path: str) -> np.ndarray:
+    import av
+
+    with av.open(path) as video:
+        return np.stack([frame.to_ndarray(format="rgb24") for frame in video.decode(video=0)])
+
+
+def test_lerobot_eval_runs_the_checkpoint_and_its_episodes_do_not_depend_on_the_batch(trained, tmp_path):
+    """``compare`` pairs runs made at other ``--eval.batch_size``: lerobot-eval seeds episode k with
+    seed + k whatever the batch, so the second episode of a batch of 2 from seed 7 is the episode
+    a batch of 1 from seed 8 runs, frame for frame."""
+    ckpt = trained / "checkpoints" / "last" / "pretrained_model"
+    summary = _lerobot_eval(ckpt, tmp_path / "eval", n_episodes=2, batch_size=2, seed=7)
     assert summary["n_tasks"] == 2
     # an untrained policy rarely solves a task; each episode used between 1 and 20 actions
     assert all(1 <= a <= 20 for a in summary["episode_actions"])
-    assert list(out.glob("videos/**/*.mp4")), "lerobot-eval should write episode videos"
+    assert len(summary["video_paths"]) == 2, "lerobot-eval should write episode videos"
+    alone = _lerobot_eval(ckpt, tmp_path / "alone", n_episodes=1, batch_size=1, seed=8)
+    assert alone["episode_actions"] == summary["episode_actions"][1:]
+    in_batch, by_itself = _video_frames(summary["video_paths"][1]), _video_frames(alone["video_paths"][0])
+    assert in_batch.shape == by_itself.shape and np.array_equal(in_batch, by_itself)
+    assert not np.array_equal(_video_frames(summary["video_paths"][0])[0], by_itself[0])  # another task
 
 
 def test_imitation_metric_on_the_test_split(trained, tiny_dataset):

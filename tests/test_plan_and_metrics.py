@@ -420,6 +420,10 @@ def test_summarize_eval_counts_actions_from_rewards():
     assert s["n_tasks"] == 3 and s["successes"] == 2
     assert s["success_rate"] == pytest.approx(2 / 3)
     assert s["mean_actions_successful"] == pytest.approx(6.0)
+    assert s["video_paths"] == ["a.mp4"]
+    # 3 episodes at batch 2: the last batch's spare env is rendered too, on a task past the 3
+    info["overall"]["video_paths"] = [f"eval_episode_{k}.mp4" for k in range(4)]
+    assert summarize_eval(info)["video_paths"] == [f"eval_episode_{k}.mp4" for k in range(3)]
     with pytest.raises(ValueError):
         summarize_eval({"per_task": []})
 

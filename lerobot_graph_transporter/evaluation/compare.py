@@ -89,11 +89,13 @@ def run_compare(args: argparse.Namespace) -> int:
     (ref_label, ref), *others = runs.items()
     objects = common_objects(list(runs.values()))
     for label, other in others:
-        for key in ("seed", "eval_batch_size"):  # older summaries lack them; evaluate's defaults then
-            if key in ref and key in other and ref[key] != other[key]:
-                raise ValueError(
-                    f"{label} and {ref_label} ran on different tasks ({key} {other[key]} vs {ref[key]})"
-                )
+        # Older summaries lack the seed; evaluate's default then. The eval batch size is no reason
+        # to refuse: lerobot-eval seeds episode k with seed + k whatever the batch, and the same
+        # episodes came out frame for frame at batch 1 and 4 (docs/design.md, "Comparing two models").
+        if "seed" in ref and "seed" in other and ref["seed"] != other["seed"]:
+            raise ValueError(
+                f"{label} and {ref_label} ran on different tasks (seed {other['seed']} vs {ref['seed']})"
+            )
         for obj in objects:  # evaluate --goal-shapes draws other tasks from the same seeds
             theirs, ours = other[obj].get("goal_shapes"), ref[obj].get("goal_shapes")
             if theirs != ours:

@@ -375,7 +375,9 @@ def summarize_eval(info: dict) -> dict:
     if not successes:
         raise ValueError("eval_info.json holds no episodes")
     ok_actions = [a for a, s in zip(actions, successes, strict=True) if s]
-    videos = info.get("overall", {}).get("video_paths", [])
+    # The last batch's spare envs (n_episodes not a multiple of the batch) are rendered too, on
+    # tasks past the held-out ones: their videos are numbered after every counted episode's.
+    videos = info.get("overall", {}).get("video_paths", [])[: len(successes)]
     return {
         "n_tasks": len(successes),
         "successes": int(sum(successes)),
