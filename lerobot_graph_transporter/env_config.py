@@ -38,19 +38,27 @@ class DeformableEnvConfig(EnvConfig):
     goal_shapes: list[str] | None = None
     bead_colors: str = "uniform"
     render_mode: str = "rgb_array"
+    # The images are named as the policy reads them, not ``pixels/top`` as LeRobot's own envs do:
+    # ``--eval.recording=true`` makes these names a LeRobotDataset's features, which may not hold a
+    # '/', and fills an image feature only under the name ``observation.images.<camera>``; the state
+    # keeps the env's own key, which the recording reads from the observation as it is.
     features: dict[str, PolicyFeature] = field(
         default_factory=lambda: {
             "action": PolicyFeature(type=FeatureType.ACTION, shape=(4,)),
-            "pixels/top": PolicyFeature(type=FeatureType.VISUAL, shape=(IMAGE_SIZE, IMAGE_SIZE, 3)),
-            "pixels/goal": PolicyFeature(type=FeatureType.VISUAL, shape=(IMAGE_SIZE, IMAGE_SIZE, 3)),
+            **{
+                f"observation.images.{camera}": PolicyFeature(
+                    type=FeatureType.VISUAL, shape=(IMAGE_SIZE, IMAGE_SIZE, 3)
+                )
+                for camera in ("top", "goal")
+            },
             "environment_state": PolicyFeature(type=FeatureType.ENV, shape=(ENV_STATE_DIM,)),
         }
     )
     features_map: dict[str, str] = field(
         default_factory=lambda: {
             "action": "action",
-            "pixels/top": "observation.images.top",
-            "pixels/goal": "observation.images.goal",
+            "observation.images.top": "observation.images.top",
+            "observation.images.goal": "observation.images.goal",
             "environment_state": "observation.environment_state",
         }
     )

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import BIN, SMALL, TINY_REPO_ID, subprocess_env
+from gym_deformable import camera
 
 from lerobot_graph_transporter.evaluation import lerobot_runs
 
@@ -115,8 +116,10 @@ def test_env_goal_shapes_flag_reaches_the_envs_lerobot_eval_makes():
     vec.close()
 
 
-def _lerobot_eval(ckpt: Path, out: Path, *, n_episodes: int, batch_size: int, seed: int) -> dict:
-    """lerobot-eval of the checkpoint on the ring; its summary (``summarize_eval``)."""
+def _lerobot_eval(
+    ckpt: Path, out: Path, *, n_episodes: int, batch_size: int, seed: int, extra: tuple[str, ...] = ()
+) -> dict:
+    """lerobot-eval of the checkpoint on the ring (``extra``: more flags); its ``summarize_eval``."""
     cmd = [
         str(BIN / "lerobot-eval"),
         f"--policy.path={ckpt}",
@@ -127,6 +130,7 @@ def _lerobot_eval(ckpt: Path, out: Path, *, n_episodes: int, batch_size: int, se
         "--policy.device=cpu",
         f"--output_dir={out}",
         f"--seed={seed}",
+        *extra,
     ]
     run = subprocess.run(cmd, capture_output=True, text=True, env=subprocess_env(), timeout=600)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
@@ -155,6 +159,28 @@ def test_lerobot_eval_runs_the_checkpoint_and_its_episodes_do_not_depend_on_the_
     in_batch, by_itself = _video_frames(summary["video_paths"][1]), _video_frames(alone["video_paths"][0])
     assert in_batch.shape == by_itself.shape and np.array_equal(in_batch, by_itself)
     assert not np.array_equal(_video_frames(summary["video_paths"][0])[0], by_itself[0])  # another task
+
+
+def test_lerobot_eval_records_its_rollouts_as_datasets(trained, tmp_path):
+    """``--eval.recording=true``: one LeRobotDataset per parallel env, a frame per action, each
+    episode starting from its task's state. LeRobot 0.6.1 makes each batch's datasets in the same
+    folder, so a run records only when its episodes fit one batch (README)."""
+    import gymnasium as gym
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ckpt = trained / "checkpoints" / "last" / "pretrained_model"
+    out = tmp_path / "eval"
+    summary = _lerobot_eval(ckpt, out, n_episodes=2, batch_size=2, seed=7, extra=("--eval.recording=true",))
+    for i, actions in enumerate(summary["episode_actions"]):
+        root = out / "recordings" / "deformable_0" / f"env_{i}"
+        recorded = LeRobotDataset(f"eval_recording_env_{i}", root=root, video_backend="pyav")
+        assert recorded.num_episodes == 1 and recorded.num_frames == actions
+        first = recorded[0]
+        assert first["observation.images.top"].shape == (3, camera.IMAGE_SIZE, camera.IMAGE_SIZE)
+        env = gym.make("gym_deformable/RopeRing-v0")
+        state = env.reset(seed=7 + i)[0]["environment_state"]
+        env.close()
+        assert np.array_equal(first["environment_state"].numpy(), state.astype(np.float32))
 
 
 def test_imitation_metric_on_the_test_split(trained, tiny_dataset):

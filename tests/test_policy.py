@@ -81,6 +81,28 @@ def test_plugin_is_found_by_lerobots_discovery():
     assert run.stdout.split() == ["GraphTransporterConfig", "DeformableEnvConfig"]
 
 
+def test_the_envs_features_are_the_policys_inputs_and_names_lerobot_eval_can_record():
+    """lerobot-eval hands the env's features to the policy (through ``features_map``) and, with
+    ``--eval.recording=true``, to LeRobotDataset as feature names: a name with '/' (``pixels/top``,
+    as LeRobot's own envs name theirs) stopped the recording before its first frame."""
+    from lerobot.envs.utils import env_to_policy_features
+    from lerobot.scripts.lerobot_eval import _env_features_to_dataset_features
+    from lerobot.utils.feature_utils import _validate_feature_names
+
+    from lerobot_graph_transporter.env_config import DeformableEnvConfig
+
+    env = DeformableEnvConfig()
+    config = GraphTransporterConfig()
+    image = PolicyFeature(type=FeatureType.VISUAL, shape=(3, camera.IMAGE_SIZE, camera.IMAGE_SIZE))
+    assert env_to_policy_features(env) == {
+        "action": PolicyFeature(type=FeatureType.ACTION, shape=(4,)),
+        config.image_key: image,
+        config.goal_image_key: image,
+        config.env_state_key: PolicyFeature(type=FeatureType.ENV, shape=(ENV_STATE_DIM,)),
+    }
+    _validate_feature_names(_env_features_to_dataset_features(env.features))  # raises on a '/'
+
+
 def test_the_command_line_parses_without_importing_lerobot():
     """``graph-transporter --help`` and argument errors come at once: the package and its argument
     parsers import neither lerobot's configs (about 3 s) nor torch (1.5 s) nor the simulation."""
