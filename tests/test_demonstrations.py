@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -118,6 +119,24 @@ def test_episodes_command_refuses_an_empty_selection(tiny_dataset, tmp_path, cap
     captured = capsys.readouterr()
     assert captured.out == ""
     assert "has no episodes for --split test (episodes it holds: train ring: 1, train rope: 1" in captured.err
+
+
+def test_a_dataset_edited_after_generate_is_refused_rather_than_misread(tiny_dataset, tmp_path, capsys):
+    """LeRobot's episode deletion (lerobot-edit-dataset) writes a dataset without our file; with
+    the file put back, every later episode would be read under the task and split of another."""
+    from lerobot.datasets.dataset_tools import delete_episodes
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    edited = tmp_path / "edited"
+    source = LeRobotDataset(TINY_REPO_ID, root=tiny_dataset, video_backend="pyav")
+    delete_episodes(source, [0], output_dir=edited, repo_id="local/edited")
+    assert cli_main(["episodes", "--root", str(edited), "--split", "train"]) == 2
+    assert "is not a dataset made by `graph-transporter generate`" in capsys.readouterr().err
+    shutil.copy(tiny_dataset / SIDECAR, edited / SIDECAR)
+    n = len(load_sidecar(tiny_dataset)["episodes"])
+    assert cli_main(["episodes", "--root", str(edited), "--split", "train"]) == 2
+    err = capsys.readouterr().err
+    assert f"describes {n} episodes but {edited} holds {n - 1}: the dataset was changed" in err
 
 
 def test_replay_reproduces_recorded_images(tiny_dataset):

@@ -417,7 +417,18 @@ def load_sidecar(root: Path) -> dict:
         raise FileNotFoundError(
             f"{path} not found: {root} is not a dataset made by `graph-transporter generate`"
         )
-    return json.loads(path.read_text())
+    sidecar = json.loads(path.read_text())
+    # A dataset edited after generate (lerobot-edit-dataset writes a new folder without this file;
+    # one put back by hand) would have its episodes read under other episodes' tasks and splits.
+    info = Path(root) / "meta" / "info.json"
+    total = json.loads(info.read_text())["total_episodes"] if info.is_file() else len(sidecar["episodes"])
+    if total != len(sidecar["episodes"]):
+        raise ValueError(
+            f"{path} describes {len(sidecar['episodes'])} episodes but {root} holds {total}: the dataset "
+            "was changed after `graph-transporter generate` (e.g. lerobot-edit-dataset); generate it "
+            "again, or use `graph-transporter merge` to join datasets"
+        )
+    return sidecar
 
 
 def _sources_bead_colors(sources: list[dict]) -> list[str]:
