@@ -32,6 +32,20 @@ def test_lerobot_train_writes_a_complete_checkpoint(trained):
     assert all("pick_loss" in p and "keypoint_loss" in p for p in curve)
 
 
+def _one_step_on(dataset: Path, out: Path) -> list[str]:
+    """lerobot-train flags for one quiet step on the tiny dataset, checkpointed, into ``out``."""
+    return [
+        f"--dataset.repo_id={TINY_REPO_ID}",
+        f"--dataset.root={dataset}",
+        f"--output_dir={out}",
+        "--steps=1",
+        "--batch_size=2",
+        "--num_workers=0",
+        "--save_freq=1",
+        "--wandb.enable=false",
+    ]
+
+
 def test_plain_flags_work_without_a_config_file(tiny_dataset, tmp_path):
     """The documented command: --policy.type=graph_transporter and no plugin flag."""
     cmd = [
@@ -41,14 +55,7 @@ def test_plain_flags_work_without_a_config_file(tiny_dataset, tmp_path):
         *SMALL,
         "--policy.device=cpu",
         "--policy.push_to_hub=false",
-        f"--dataset.repo_id={TINY_REPO_ID}",
-        f"--dataset.root={tiny_dataset}",
-        f"--output_dir={tmp_path / 'flags'}",
-        "--steps=1",
-        "--batch_size=2",
-        "--num_workers=0",
-        "--save_freq=1",
-        "--wandb.enable=false",
+        *_one_step_on(tiny_dataset, tmp_path / "flags"),
     ]
     run = subprocess.run(cmd, capture_output=True, text=True, env=subprocess_env(), timeout=600)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
@@ -287,6 +294,44 @@ def test_resume_continues_a_run(trained, tiny_dataset):
     assert lerobot_runs.trained_steps(copy) == 4
     command = (copy.parent / "resumed.log").read_text().splitlines()[0]
     assert "--resume=true" in command and "--policy.device=cpu" in command  # this run's device
+
+
+def test_fine_tuning_starts_from_the_checkpoint_and_keeps_the_detectors_own_rate(
+    trained, tiny_dataset, tmp_path
+):
+    """``lerobot-train --policy.path=<checkpoint>`` (DAgger's fine-tune, docs/usage.md): the
+    checkpoint's weights and settings with the flags given on top. One step at a policy rate of
+    1e-7 moves the policy's weights by about that, where a fresh start would differ everywhere,
+    and the jointly trained detector still moves at its own ``detector_lr``."""
+    from safetensors.torch import load_file
+
+    ckpt = trained / "checkpoints" / "last" / "pretrained_model"
+    out = tmp_path / "fine_tuned"
+    cmd = [
+        str(BIN / "lerobot-train"),
+        f"--policy.path={ckpt}",
+        "--policy.optimizer_lr=1e-7",
+        "--policy.device=cpu",
+        *_one_step_on(tiny_dataset, out),
+        "--dataset.episodes=[0, 1]",
+        "--seed=1",
+    ]
+    run = subprocess.run(cmd, capture_output=True, text=True, env=subprocess_env(), timeout=600)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    tuned_dir = out / "checkpoints" / "last" / "pretrained_model"
+    config = json.loads((tuned_dir / "config.json").read_text())
+    assert config["optimizer_lr"] == 1e-7 and config["fcn_width"] == 8  # the flag, the checkpoint's
+    before = load_file(str(ckpt / "model.safetensors"))
+    after = load_file(str(tuned_dir / "model.safetensors"))
+    assert before.keys() == after.keys()
+    weights = [k for k in before if before[k].is_floating_point() and "running_" not in k]
+
+    def moved(prefix: str) -> float:
+        return max((after[k] - before[k]).abs().max().item() for k in weights if k.startswith(prefix))
+
+    assert moved("net.") <= 1e-6  # Adam's first step moves a weight by at most its rate
+    detector_lr = config["detector_lr"]
+    assert 0.5 * detector_lr <= moved("detector.") <= 1.5 * detector_lr
 
 
 def _tiny_run(tiny_dataset, **overrides) -> dict:

@@ -727,6 +727,38 @@ def test_se2_augmentation_moves_labels_with_the_beads_and_only_in_training(tiny_
     assert loss() == loss()
 
 
+@pytest.mark.parametrize(
+    "settings",
+    [dict(se2_augmentation=True), dict(place_source="chain", pick_prior="chain", chain_links="on_object")],
+)
+def test_mixed_precision_trains_and_acts_as_lerobot_applies_it(tiny_dataset, settings):
+    """``--policy.use_amp=true``: lerobot-train and lerobot-eval run the policy under
+    ``torch.autocast`` (bfloat16 on CPU). The loss is the float32 one to within bfloat16's
+    rounding, the gradients are finite, and the actions stay float32: the env gets them through
+    numpy, which has no bfloat16."""
+    import copy
+
+    torch.manual_seed(0)
+    policy = GraphTransporterPolicy(small_config(**settings))
+    twin = copy.deepcopy(policy)  # the same weights and augmentation stream
+    batch = _real_batch(tiny_dataset, 2)
+    full, _ = policy.forward(batch)
+    with torch.autocast("cpu"):
+        mixed, _ = twin.forward(batch)
+    assert mixed.dtype == torch.float32 and torch.isfinite(mixed)
+    assert abs(mixed.item() - full.item()) <= 0.01 * abs(full.item()), (mixed, full)
+    mixed.backward()
+    grads = [p.grad for p in twin.parameters() if p.grad is not None]
+    assert grads and all(torch.isfinite(g).all() for g in grads)
+    twin.eval()
+    with torch.no_grad(), torch.autocast("cpu"):
+        action = twin.select_action(batch)
+    assert action.dtype == torch.float32 and action.shape == (2, 4)
+    lo, hi = camera.WORKSPACE_BOUNDS[:, 0], camera.WORKSPACE_BOUNDS[:, 1]
+    assert torch.all(action[:, 0::2] >= lo[0]) and torch.all(action[:, 0::2] <= hi[0])
+    assert torch.all(action[:, 1::2] >= lo[1]) and torch.all(action[:, 1::2] <= hi[1])
+
+
 def test_save_and_load_give_identical_actions(tmp_path, tiny_dataset):
     torch.manual_seed(0)
     policy = GraphTransporterPolicy(small_config())
