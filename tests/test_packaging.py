@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import tomllib
 from pathlib import Path
@@ -46,6 +47,47 @@ def test_declared_license_ships_its_text():
         text = (ROOT / name).read_text()
         assert "Apache License" in text and "Version 2.0, January 2004" in text, name
         assert "END OF TERMS AND CONDITIONS" in text, name
+
+
+def test_the_wheel_carries_every_module_and_nothing_else(tmp_path):
+    """What ``pip install`` of a built wheel gets (not the editable install the tests run on): every
+    module of both packages under its import name, the plugin shim, the console script and the
+    licence, and no tests, scripts or docs. Built from a copy, so no build/ lands in the checkout."""
+    import sys
+    import zipfile
+
+    import pytest
+
+    pytest.importorskip("setuptools")
+    source = tmp_path / "source"
+    for name in ("lerobot_graph_transporter", "envs"):
+        shutil.copytree(ROOT / name, source / name, ignore=shutil.ignore_patterns("__pycache__"))
+    for name in ("pyproject.toml", "README.md", "LICENSE"):
+        shutil.copy(ROOT / name, source / name)
+    run = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation", "-w", "dist", "."],
+        cwd=source,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
+    (wheel,) = (source / "dist").glob("*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    modules = {n for n in names if n.endswith(".py")}
+    expected = {
+        p.relative_to(ROOT)
+        .as_posix()
+        .replace("lerobot_graph_transporter/plugin/", "lerobot_policy_graph_transporter/")
+        for p in (ROOT / "lerobot_graph_transporter").rglob("*.py")
+    } | {p.relative_to(ROOT / "envs").as_posix() for p in (ROOT / "envs").rglob("*.py")}
+    assert modules == expected
+    info = next(n for n in names if n.endswith(".dist-info/entry_points.txt"))
+    assert (
+        "graph-transporter = lerobot_graph_transporter.cli:main" in zipfile.ZipFile(wheel).read(info).decode()
+    )
+    assert any(n.endswith(".dist-info/licenses/LICENSE") for n in names)
+    assert not {n for n in names if n.split("/")[0] in ("tests", "scripts", "docs", "configs")}
 
 
 def test_cli_help_lists_every_command(capsys):
