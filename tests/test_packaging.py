@@ -65,7 +65,8 @@ def test_the_wheel_carries_every_module_and_nothing_else(tmp_path):
     for name in ("pyproject.toml", "README.md", "LICENSE"):
         shutil.copy(ROOT / name, source / name)
     run = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation", "-w", "dist", "."],
+        [sys.executable, "-m", "pip", "wheel", "-q", "--disable-pip-version-check", "--no-deps"]
+        + ["--no-build-isolation", "-w", "dist", "."],
         cwd=source,
         capture_output=True,
         text=True,
