@@ -137,6 +137,15 @@ def subprocess_env(**extra: str) -> dict:
     return env
 
 
+def run_tool(cmd: list[str], *, succeed: bool = True, **env: str) -> subprocess.CompletedProcess:
+    """A LeRobot or project command as a subprocess (offline, one thread, ``env`` on top); unless
+    told otherwise, its failure fails the test with the end of its output."""
+    run = subprocess.run(cmd, capture_output=True, text=True, env=subprocess_env(**env), timeout=600)
+    if succeed:
+        assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    return run
+
+
 @pytest.fixture(scope="session")
 def trained(tiny_dataset, tmp_path_factory) -> Path:
     """A 3-step lerobot-train run on the tiny dataset's train split (tiny network widths)."""
@@ -161,8 +170,7 @@ def trained(tiny_dataset, tmp_path_factory) -> Path:
             "--seed=1",
             "--wandb.enable=false",
         ]
-        run = subprocess.run(cmd, capture_output=True, text=True, env=subprocess_env(), timeout=600)
-        assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+        run = run_tool(cmd)
         (out.parent / "train.log").write_text(run.stdout + run.stderr)
 
     return built_once(tmp_path_factory, "train", build) / "run"

@@ -6,13 +6,12 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import BIN, SMALL, TINY_REPO_ID, subprocess_env
+from conftest import BIN, SMALL, TINY_REPO_ID, run_tool
 from gym_deformable import camera
 
 from lerobot_graph_transporter.evaluation import lerobot_runs
@@ -57,8 +56,7 @@ def test_plain_flags_work_without_a_config_file(tiny_dataset, tmp_path):
         "--policy.push_to_hub=false",
         *_one_step_on(tiny_dataset, tmp_path / "flags"),
     ]
-    run = subprocess.run(cmd, capture_output=True, text=True, env=subprocess_env(), timeout=600)
-    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    run_tool(cmd)
     config = json.loads((tmp_path / "flags/checkpoints/last/pretrained_model/config.json").read_text())
     assert config["use_graph"] is False
 
@@ -85,7 +83,7 @@ def test_lerobot_train_says_which_value_is_invalid(tmp_path, flags, reason):
         f"--dataset.root={tmp_path / 'never_read'}",
         f"--output_dir={tmp_path / 'out'}",
     ]
-    run = subprocess.run(cmd, capture_output=True, text=True, env=subprocess_env(), timeout=600)
+    run = run_tool(cmd, succeed=False)
     assert run.returncode != 0
     assert reason in run.stderr, run.stderr[-3000:]
     assert not (tmp_path / "out").exists()
@@ -100,7 +98,7 @@ def test_lerobot_eval_says_which_env_value_is_invalid_without_the_parsers_traceb
         f"--policy.path={tmp_path / 'never_read'}",
         f"--output_dir={tmp_path / 'out'}",
     ]
-    run = subprocess.run(cmd, capture_output=True, text=True, env=subprocess_env(), timeout=600)
+    run = run_tool(cmd, succeed=False)
     assert run.returncode == 1
     assert "DeformableEnvConfig: --env.task must be one of" in run.stderr, run.stderr[-3000:]
     assert "Couldn't instantiate class DeformableEnvConfig" in run.stderr
@@ -139,8 +137,7 @@ def _lerobot_eval(
         f"--seed={seed}",
         *extra,
     ]
-    run = subprocess.run(cmd, capture_output=True, text=True, env=subprocess_env(), timeout=600)
-    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    run_tool(cmd)
     return lerobot_runs.summarize_eval(json.loads((out / "eval_info.json").read_text()))
 
 
@@ -316,8 +313,7 @@ def test_fine_tuning_starts_from_the_checkpoint_and_keeps_the_detectors_own_rate
         "--dataset.episodes=[0, 1]",
         "--seed=1",
     ]
-    run = subprocess.run(cmd, capture_output=True, text=True, env=subprocess_env(), timeout=600)
-    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    run_tool(cmd)
     tuned_dir = out / "checkpoints" / "last" / "pretrained_model"
     config = json.loads((tuned_dir / "config.json").read_text())
     assert config["optimizer_lr"] == 1e-7 and config["fcn_width"] == 8  # the flag, the checkpoint's

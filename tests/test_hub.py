@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
 from pathlib import Path
 from types import SimpleNamespace
 
 import huggingface_hub
 import pytest
 import torch
-from conftest import BIN, TINY_REPO_ID, subprocess_env
+from conftest import BIN, TINY_REPO_ID, run_tool
 
 from lerobot_graph_transporter.hub import model_card_text
 from lerobot_graph_transporter.modeling_graph_transporter import GraphTransporterPolicy
@@ -171,9 +170,7 @@ def test_lerobot_eval_loads_a_repo_id_offline_from_the_cache(trained, tmp_path):
         "--policy.device=cpu",
         f"--output_dir={tmp_path / 'eval'}",
     ]
-    env = subprocess_env(HF_HUB_CACHE=str(cache), HF_HOME=str(tmp_path / "hf_home"))
-    run = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
-    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    run_tool(cmd, HF_HUB_CACHE=str(cache), HF_HOME=str(tmp_path / "hf_home"))
     info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 1
 
